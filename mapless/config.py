@@ -1,0 +1,270 @@
+"""Every default of mapless, once: frozen dataclasses per pipeline stage and the named presets.
+
+The numbers of the Habitat Challenge 2021 PointNav ("PointNav-v2") task are the defaults here; each carries its
+source in HABITAT_FACTS terms (HC = habitat-challenge, HL = habitat-lab, HS = habitat-sim). Presets differ only in
+sizes (resolution, network widths); variants are made with ``dataclasses.replace``::
+
+    from dataclasses import replace
+    from mapless.config import CPU
+    quiet = replace(CPU, actuation=replace(CPU.actuation, multiplier=0.0))
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Any
+
+SPLITS = ("train", "val", "test")
+"""Scene splits of the procedural house families (disjoint seed ranges, see ``HouseConfig``)."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The RGB-D sensor pair (HC-2021 challenge yaml): both sensors share one pose and intrinsics."""
+
+    width: int = 640
+    """Image width, pixels."""
+    height: int = 360
+    """Image height, pixels."""
+    hfov_deg: float = 70.0
+    """Horizontal field of view; square pixels, so tan(vfov/2) = tan(hfov/2) * height / width."""
+    mount_height_m: float = 0.88
+    """Camera height above the agent's floor position."""
+    pitch_deg: float = -20.0
+    """Rotation about the camera's x axis; negative looks down (HC-2021 ORIENTATION [-0.349, 0, 0])."""
+    min_depth_m: float = 0.1
+    """Depth is clipped to [min_depth_m, max_depth_m] after noise (HL habitat_simulator.py)."""
+    max_depth_m: float = 10.0
+    """Upper depth clip; also the Redwood model's invalid threshold."""
+    normalize_depth: bool = True
+    """Map clipped depth to [0, 1] as (d - min) / (max - min), Habitat's NORMALIZE_DEPTH default."""
+    near_m: float = 0.01
+    """GL near plane (HS sensor default 0.01); only affects which geometry is cut, never depth precision."""
+    far_m: float = 100.0
+    """GL far plane; pixels that hit nothing read depth 0 as in HS."""
+
+    def __post_init__(self) -> None:
+        if self.width < 8 or self.height < 8:
+            raise ValueError(f"camera resolution {self.width}x{self.height} is below 8x8")
+        if not 1.0 < self.hfov_deg < 179.0:
+            raise ValueError(f"camera hfov_deg={self.hfov_deg} outside (1, 179)")
+        if not 0 <= self.min_depth_m < self.max_depth_m:
+            raise ValueError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] is empty")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The LoCoBot body (HC-2021 AGENT_0)."""
+
+    radius_m: float = 0.18
+    """Body radius; the navigation grid is eroded by it."""
+    height_m: float = 0.88
+    """Body height; obstacles are geometry between max_climb_m and this height above the floor."""
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Commanded motion of the discrete actions (HL defaults, HC-2021 TURN_ANGLE)."""
+
+    forward_m: float = 0.25
+    """MOVE_FORWARD step length."""
+    turn_deg: float = 30.0
+    """TURN_LEFT / TURN_RIGHT angle."""
+
+
+@dataclass(frozen=True)
+class ActuationNoiseConfig:
+    """PyRobot noisy actuation (HS pyrobot_noisy_controls.py); HABITAT_FACTS section 2."""
+
+    robot: str = "LoCoBot"
+    """Noise table robot: 'LoCoBot' or 'LoCoBot-Lite'."""
+    controller: str = "Proportional"
+    """Noise table controller: 'ILQR', 'Proportional' or 'Movebase'."""
+    multiplier: float = 0.5
+    """Scale on every truncated sample (means and stdevs); 0 disables actuation noise."""
+
+    def __post_init__(self) -> None:
+        if self.robot not in ("LoCoBot", "LoCoBot-Lite"):
+            raise ValueError(f"unknown actuation noise robot {self.robot!r}")
+        if self.controller not in ("ILQR", "Proportional", "Movebase"):
+            raise ValueError(f"unknown actuation noise controller {self.controller!r}")
+        if self.multiplier < 0:
+            raise ValueError(f"actuation noise multiplier {self.multiplier} < 0")
+
+
+@dataclass(frozen=True)
+class SensorNoiseConfig:
+    """RGB Gaussian noise and Redwood depth noise (HS noise_models); HABITAT_FACTS section 3."""
+
+    rgb_intensity: float = 0.1
+    """GaussianNoiseModel intensity_constant: per-channel noise sd on [0, 1] intensities; 0 disables."""
+    redwood_multiplier: float = 1.0
+    """RedwoodDepthNoiseModel noise_multiplier (scales all its Gaussian draws); 0 gives the noise-free depth."""
+    redwood_table_layout: str = "v0.1.7"
+    """How the 80x80x5 distortion table is indexed: 'v0.1.7' reads it as (80, 100, 4) like HS v0.1.7, the build
+    the 2021 challenge ran (cell (yb, xb) bin k at flat yb*400 + xb*4 + k); '80x80x5' is the corrected indexing of
+    HS PR #1684 (yb*400 + xb*5 + k)."""
+    redwood_table_path: str | None = None
+    """Path to the official redwood-depth-dist-model.npy; None uses the package's own fitted table."""
+    redwood_enabled: bool = True
+    """Apply the Redwood model at all (False: depth is the clean render, only clipped)."""
+
+    def __post_init__(self) -> None:
+        if self.redwood_table_layout not in ("v0.1.7", "80x80x5"):
+            raise ValueError(f"unknown redwood_table_layout {self.redwood_table_layout!r}")
+        if self.rgb_intensity < 0 or self.redwood_multiplier < 0:
+            raise ValueError("sensor noise intensities must be >= 0")
+
+
+@dataclass(frozen=True)
+class NavGridConfig:
+    """The 2-D navigation grid that replaces Habitat's Recast navmesh."""
+
+    cell_m: float = 0.05
+    """Cell size (Recast cell size 0.05 m)."""
+    max_climb_m: float = 0.2
+    """Geometry lower than this above the floor is walkable (Recast max climb)."""
+    max_slope_deg: float = 45.0
+    """Triangles steeper than this are not floor."""
+    island_radius_min_m: float = 1.5
+    """Episodes use islands at least this large (HL pointnav_generator ISLAND_RADIUS_LIMIT)."""
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """PointNav-v2 episode rules, measures and the RL reward (HC-2021 yaml; HL NavRLEnv)."""
+
+    max_episode_steps: int = 500
+    """The episode ends (truncated) after this many steps; STOP counts as a step."""
+    success_distance_m: float = 0.36
+    """Success: STOP called with geodesic distance to the goal strictly below this."""
+    slack_reward: float = -0.01
+    """Per-step reward added to the decrease in geodesic distance."""
+    success_reward: float = 2.5
+    """Terminal reward on success."""
+    terminal_reward_measure: str = "success"
+    """'success' gives success_reward * Success; 'spl' gives success_reward * SPL (the paper's last stage)."""
+
+    def __post_init__(self) -> None:
+        if self.terminal_reward_measure not in ("success", "spl"):
+            raise ValueError(f"unknown terminal_reward_measure {self.terminal_reward_measure!r}")
+
+
+@dataclass(frozen=True)
+class EpisodeGenConfig:
+    """Habitat's PointNav episode generator rules (HL pointnav_generator.py defaults)."""
+
+    min_geodesic_m: float = 1.0
+    """Shortest accepted geodesic start-goal distance."""
+    max_geodesic_m: float = 30.0
+    """Longest accepted geodesic distance."""
+    max_height_diff_m: float = 0.5
+    """Start and goal heights may differ by at most this."""
+    ratio_keep_threshold: float = 1.1
+    """Pairs with geodesic/euclidean ratio below this are kept with probability 20 (ratio - 0.98)^2."""
+    starts_per_goal: int = 10
+    """Start samples tried per sampled goal."""
+    episodes_per_scene: int = 10
+    """Episodes generated per scene of a split."""
+
+
+@dataclass(frozen=True)
+class HouseConfig:
+    """The procedural house generator (scenes/procedural.py): sizes, doors, clutter and split seed ranges."""
+
+    min_size_m: float = 5.0
+    """Smallest house side."""
+    max_size_m: float = 20.0
+    """Largest house side (Gibson-like houses reach about 20 m)."""
+    wall_height_m: float = 2.6
+    """Floor-to-ceiling height."""
+    wall_thickness_m: float = 0.12
+    """Interior wall thickness (exterior walls are 1.5x)."""
+    min_room_m: float = 2.4
+    """Smallest room side produced by the space partition."""
+    door_width_m: tuple[float, float] = (0.8, 1.2)
+    """Uniform range of doorway widths; 0.8 m leaves 0.4 m of navigable width for a 0.18 m agent."""
+    extra_door_prob: float = 0.3
+    """Probability of a doorway between adjacent rooms beyond the spanning tree (loops)."""
+    furniture_per_m2: float = 0.12
+    """Furniture pieces per square metre of room floor."""
+    clutter_per_m2: float = 0.08
+    """Small clutter objects per square metre of room floor."""
+    texture_px: int = 128
+    """Side of each procedural texture layer."""
+    split_seeds: tuple[tuple[int, int], ...] = ((0, 1_000_000), (1_000_000, 1_100_000), (1_100_000, 1_200_000))
+    """Disjoint [start, stop) seed ranges of the train, val and test splits."""
+
+    def seed_range(self, split: str) -> tuple[int, int]:
+        """The [start, stop) house seeds of a split."""
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        return self.split_seeds[SPLITS.index(split)]
+
+
+@dataclass(frozen=True)
+class Config:
+    """One whole mapless configuration; presets below, variants by ``dataclasses.replace``."""
+
+    name: str = "paper"
+    """Preset name (recorded in every output)."""
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    actuation: ActuationNoiseConfig = field(default_factory=ActuationNoiseConfig)
+    sensor_noise: SensorNoiseConfig = field(default_factory=SensorNoiseConfig)
+    navgrid: NavGridConfig = field(default_factory=NavGridConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    episodes: EpisodeGenConfig = field(default_factory=EpisodeGenConfig)
+    houses: HouseConfig = field(default_factory=HouseConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-serialisable) of every field."""
+        return asdict(self)
+
+
+PAPER = Config(name="paper")
+"""The paper's sizes: 640x360 RGB-D camera (GPU users)."""
+
+CPU = Config(name="cpu", camera=CameraConfig(width=160, height=90))
+"""Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size."""
+
+TINY = Config(
+    name="tiny",
+    camera=CameraConfig(width=64, height=64),
+    houses=HouseConfig(max_size_m=10.0, texture_px=64),
+)
+"""Seconds-long tests: 64x64 frames and small houses."""
+
+PRESETS = {"tiny": TINY, "cpu": CPU, "paper": PAPER}
+
+
+def get_preset(name: str) -> Config:
+    """The named preset; raises ValueError naming the known ones."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}") from None
+
+
+def config_from_dict(data: dict[str, Any], cls: type = Config) -> Any:
+    """Rebuild a (nested) config dataclass from ``to_dict`` output, e.g. one stored in a checkpoint or JSON."""
+    defaults = cls()
+    kwargs = {}
+    for f in fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        current = getattr(defaults, f.name)
+        if is_dataclass(current) and isinstance(value, dict):
+            value = config_from_dict(value, type(current))
+        elif isinstance(value, list):
+            value = _to_tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _to_tuple(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_to_tuple(v) for v in value)
+    return value
