@@ -53,16 +53,3 @@ class SceneMesh:
     def bounds(self) -> np.ndarray:
         """(2, 3) min and max corner of the vertices."""
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
-
-    @staticmethod
-    def concatenate(parts: list[SceneMesh], textures: np.ndarray) -> SceneMesh:
-        """Join meshes that index the same texture array into one."""
-        offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
-        return SceneMesh(
-            vertices=np.concatenate([p.vertices for p in parts]).astype(np.float32),
-            faces=np.concatenate([p.faces + o for p, o in zip(parts, offsets)]).astype(np.uint32),
-            uvs=np.concatenate([p.uvs for p in parts]).astype(np.float32),
-            colors=np.concatenate([p.colors for p in parts]).astype(np.float32),
-            layers=np.concatenate([p.layers for p in parts]).astype(np.float32),
-            textures=textures,
-        )

@@ -1,0 +1,214 @@
+"""``PointNavEnv``: the Habitat Challenge 2021 PointNav task (PointNav-v2) as a Gymnasium environment.
+
+An agent in a house must reach a goal given once, at the start, as (distance, angle) from its start pose, with a
+noisy RGB-D camera, noisy LoCoBot actuation, collisions without sliding and no GPS+Compass.
+
+**Action space** ``Discrete(4)``: 0 STOP, 1 MOVE_FORWARD (0.25 m), 2 TURN_LEFT (30 deg), 3 TURN_RIGHT (30 deg), with
+PyRobot LoCoBot/Proportional noise at multiplier 0.5 (``mapless.sim.actuation_noise``).
+
+**Observation space** ``Dict``:
+
+* ``rgb``: (H, W, 3) uint8, Gaussian noise of sd 0.1 per channel;
+* ``depth``: (H, W, 1) float32, Redwood-noised metric depth clipped to [0.1, 10] m and normalized to [0, 1];
+* ``pointgoal``: (2,) float32 ``[rho, theta]`` in metres and radians (theta positive to the left) of the goal
+  relative to the **start** pose, constant for the episode (the challenge ``pointgoal`` sensor).
+
+Ground truth never appears in observations; ``info`` carries it for training and oracles: ``pose`` (x, y, z, yaw),
+``egomotion`` (the true motion of the last step in the agent frame before it, after collision filtering),
+``collided``, and the measures ``distance_to_goal``, ``success``, ``spl``, ``softspl``, ``path_length``,
+``steps``, ``collisions``, plus ``episode_id``, ``scene_id``, ``geodesic_distance`` (d0 at reset).
+
+**Reward** (HL ``NavRLEnv``): ``slack_reward + (d_{t-1} - d_t) + success_reward * [Success or SPL]``.
+
+**Episode end**: STOP ends it (``terminated``); otherwise it is ``truncated`` after ``max_episode_steps`` (500)
+steps, STOP included in the count. Stepping after the end raises.
+
+**Episodes**: ``reset(seed=s)`` reseeds the environment's generator and rewinds to the first episode;
+``reset()`` moves to the next episode (cycling); ``reset(options={"episode_index": i})`` picks one. Sensor
+noise and actuation noise are drawn from ``self.np_random``, so a seed replays an episode exactly.
+
+``sensors=False`` skips rendering (observations hold zeros) for agents that use ground truth only (oracles),
+which is much faster.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from mapless.config import Config
+from mapless.geometry import compose, make_pose, polar_goal, relative
+from mapless.scenes.catalog import Scene, SceneCache
+from mapless.sim.actuation_noise import STOP, sample_egomotion
+from mapless.sim.renderer import Renderer
+from mapless.task import metrics
+from mapless.task.episodes import Episode, EpisodeError, check_episode
+
+
+class PointNavEnv(gym.Env):
+    """PointNav-v2 over a list of episodes; see the module docstring for spaces, reward and episode end."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        config: Config,
+        episodes: list[Episode],
+        *,
+        scenes_dir: str | Path | None = None,
+        sensors: bool = True,
+        render_mode: str | None = None,
+        source: str = "episodes",
+    ) -> None:
+        if not episodes:
+            raise EpisodeError(f"{source}: no episodes")
+        self.config = config
+        self.episodes = list(episodes)
+        self.sensors = sensors
+        self.render_mode = render_mode
+        self.source = source
+        cam = config.camera
+        h, w = cam.height, cam.width
+        self.observation_space = spaces.Dict(
+            {
+                "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
+                "depth": spaces.Box(0.0, 1.0 if cam.normalize_depth else cam.max_depth_m, (h, w, 1), np.float32),
+                "pointgoal": spaces.Box(-np.inf, np.inf, (2,), np.float32),
+            }
+        )
+        self.action_space = spaces.Discrete(4)
+        self._scenes = SceneCache(config, scenes_dir)
+        self._renderer: Renderer | None = None
+        self._rendered_scene: str | None = None
+        self._cursor = -1
+        self.scene: Scene | None = None
+        self.episode: Episode | None = None
+        self.pose = np.zeros(4)
+        self._done = True
+        self._last_rgb = np.zeros((h, w, 3), np.uint8)
+
+    # --------------------------------------------------------------------------------------------- episodes
+    def _load_episode(self, index: int) -> None:
+        raw = self.episodes[index]
+        scene = self._scenes.get(raw.scene_id, floor_y=raw.start_position[1])
+        self.episode = check_episode(raw, scene, self.source)
+        self.scene = scene
+        if self.sensors and self._rendered_scene != scene.scene_id:
+            if self._renderer is None:
+                self._renderer = Renderer(self.config.camera, self.config.sensor_noise)
+            self._renderer.set_scene(scene.mesh)
+            self._rendered_scene = scene.scene_id
+        self._goal = np.array(self.episode.goal_position)
+        self._field = scene.navgrid.distance_field(self._goal)
+
+    def distance_to_goal(self, position: np.ndarray | None = None) -> float:
+        """Geodesic distance from ``position`` (default: the agent) to the episode goal."""
+        p = self.pose[:3] if position is None else position
+        return self.scene.navgrid.distance_at(self._field, p)
+
+    # ------------------------------------------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options and "episode_index" in options:
+            index = int(options["episode_index"])
+            if not 0 <= index < len(self.episodes):
+                raise IndexError(f"episode_index {index} outside [0, {len(self.episodes)})")
+            self._cursor = index
+        elif seed is not None:
+            self._cursor = 0
+        else:
+            self._cursor = (self._cursor + 1) % len(self.episodes)
+        self._load_episode(self._cursor)
+        ep = self.episode
+        self.pose = make_pose(ep.start_position, ep.start_yaw)
+        self._pointgoal = polar_goal(self.pose, self._goal).astype(np.float32)
+        self._d0 = self.distance_to_goal()
+        self._prev_distance = self._d0
+        self._steps = 0
+        self._path_length = 0.0
+        self._collisions = 0
+        self._stop_called = False
+        self._done = False
+        info = self._info(np.zeros(4), False, self._d0, 0.0, 0.0)
+        return self._observe(), info
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() called after the episode ended; call reset()")
+        action = int(action)
+        if not 0 <= action < 4:
+            raise ValueError(f"action {action} outside Discrete(4)")
+        self._steps += 1
+        before = self.pose
+        collided = False
+        if action == STOP:
+            self._stop_called = True
+            ego = np.zeros(4)
+        else:
+            target = compose(before, sample_egomotion(action, self.config.motion, self.config.actuation,
+                                                      self.np_random))
+            filtered = self.scene.navgrid.try_step(before[:3], target[:3])
+            moved2 = (filtered[0] - before[0]) ** 2 + (filtered[2] - before[2]) ** 2
+            wanted2 = (target[0] - before[0]) ** 2 + (target[2] - before[2]) ** 2
+            collided = moved2 + 1e-5 < wanted2
+            self.pose = np.array([filtered[0], filtered[1], filtered[2], target[3]])
+            self._path_length += math.sqrt(moved2 + (filtered[1] - before[1]) ** 2)
+            self._collisions += int(collided)
+            ego = relative(before, self.pose)
+        d = self.distance_to_goal()
+        cfg = self.config.task
+        succ = metrics.success(self._stop_called, d, cfg.success_distance_m)
+        spl = metrics.spl(succ, self._d0, self._path_length)
+        reward = cfg.slack_reward + (self._prev_distance - d)
+        reward += cfg.success_reward * (spl if cfg.terminal_reward_measure == "spl" else succ)
+        self._prev_distance = d
+        terminated = self._stop_called
+        truncated = not terminated and self._steps >= cfg.max_episode_steps
+        self._done = terminated or truncated
+        info = self._info(ego, collided, d, succ, spl)
+        return self._observe(), float(reward), terminated, truncated, info
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        cam = self.config.camera
+        if self.sensors:
+            seed = int(self.np_random.integers(0, 2**32))
+            rgb, depth = self._renderer.render(self.pose, seed)
+            depth = depth[:, :, None]
+        else:
+            rgb = np.zeros((cam.height, cam.width, 3), np.uint8)
+            depth = np.zeros((cam.height, cam.width, 1), np.float32)
+        self._last_rgb = rgb
+        return {"rgb": rgb, "depth": depth, "pointgoal": self._pointgoal.copy()}
+
+    def _info(self, ego: np.ndarray, collided: bool, d: float, succ: float, spl: float) -> dict[str, Any]:
+        return {
+            "pose": self.pose.copy(),
+            "egomotion": ego,
+            "collided": collided,
+            "distance_to_goal": d,
+            "success": succ,
+            "spl": spl,
+            "softspl": metrics.soft_spl(d, self._d0, self._path_length),
+            "path_length": self._path_length,
+            "steps": self._steps,
+            "collisions": self._collisions,
+            "episode_id": self.episode.episode_id,
+            "scene_id": self.episode.scene_id,
+            "geodesic_distance": self._d0,
+        }
+
+    def render(self) -> np.ndarray | None:
+        """The last RGB observation (``render_mode='rgb_array'``)."""
+        return self._last_rgb.copy() if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.release()
+            self._renderer = None
+            self._rendered_scene = None
+        super().close()

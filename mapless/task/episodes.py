@@ -1,0 +1,231 @@
+"""PointNav episodes: generation with Habitat's rules, and Habitat's PointNav dataset files (``.json.gz``).
+
+Generation follows HL ``pointnav_generator.py``: a goal is a random navigable point on an island of radius at
+least ``island_radius_min_m``; up to ``starts_per_goal`` starts are sampled on the same island; a pair is rejected
+if the heights differ by more than ``max_height_diff_m``, if the geodesic distance is infinite or outside
+[min_geodesic_m, max_geodesic_m]; pairs with geodesic/euclidean ratio below ``ratio_keep_threshold`` are kept
+only with probability 20 (ratio - 0.98)^2; the start yaw is uniform in [0, 2 pi).
+
+File format (HL PointNav-v1 datasets, as used by Gibson v2 / the challenge): a gzipped JSON object
+``{"episodes": [...]}``, each episode with ``episode_id``, ``scene_id``, ``start_position`` [x, y, z],
+``start_rotation`` quaternion [x, y, z, w], ``goals`` [{"position": [x, y, z], "radius": r}] and
+``info.geodesic_distance``. A split file with no episodes and a ``content/`` folder beside it (the challenge
+layout) is read as the union of ``content/*.json.gz``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapless.config import Config, EpisodeGenConfig
+from mapless.geometry import quaternion_to_yaw, yaw_to_quaternion
+from mapless.scenes.catalog import Scene, load_scene, split_scene_ids
+
+
+class EpisodeError(ValueError):
+    """A malformed episodes file or an episode that does not fit its scene; the message names both."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One PointNav episode (world frame of ``mapless.geometry``)."""
+
+    episode_id: str
+    scene_id: str
+    start_position: tuple[float, float, float]
+    start_rotation: tuple[float, float, float, float]
+    """Quaternion (x, y, z, w), yaw-only."""
+    goal_position: tuple[float, float, float]
+    geodesic_distance: float
+    """Geodesic start-goal distance when generated (``info.geodesic_distance``); metrics recompute it."""
+    goal_radius: float = 0.2
+
+    @property
+    def start_yaw(self) -> float:
+        return quaternion_to_yaw(self.start_rotation)
+
+    def to_habitat(self) -> dict[str, Any]:
+        """The episode as a Habitat PointNav JSON object."""
+        return {
+            "episode_id": self.episode_id,
+            "scene_id": self.scene_id,
+            "start_position": list(self.start_position),
+            "start_rotation": list(self.start_rotation),
+            "info": {"geodesic_distance": self.geodesic_distance},
+            "goals": [{"position": list(self.goal_position), "radius": self.goal_radius}],
+            "shortest_paths": None,
+        }
+
+
+# ------------------------------------------------------------------------------------------------ generation
+def generate_scene_episodes(
+    scene: Scene, count: int, cfg: EpisodeGenConfig, island_radius_min_m: float, rng: np.random.Generator,
+    id_prefix: str = "",
+) -> list[Episode]:
+    """``count`` episodes in one scene by Habitat's generator rules (raises EpisodeError if the scene cannot
+    give them within a generous number of tries)."""
+    grid = scene.navgrid
+    good = [i for i in range(1, len(grid.island_radius)) if grid.island_radius[i] >= island_radius_min_m]
+    if not good:
+        raise EpisodeError(f"{scene.scene_id}: no island of radius >= {island_radius_min_m} m to place episodes on")
+    sizes = np.array([(grid.islands == i).sum() for i in good], dtype=np.float64)
+    out: list[Episode] = []
+    tries = 0
+    while len(out) < count:
+        tries += 1
+        if tries > 200 * count + 200:
+            raise EpisodeError(f"{scene.scene_id}: found only {len(out)} of {count} valid episodes")
+        island = good[int(rng.choice(len(good), p=sizes / sizes.sum()))]
+        goal = grid.sample_navigable(rng, island)
+        for _ in range(cfg.starts_per_goal):
+            start = grid.sample_navigable(rng, island)
+            if abs(start[1] - goal[1]) > cfg.max_height_diff_m:
+                continue
+            geo = grid.geodesic_distance(start, goal)
+            if not math.isfinite(geo) or not cfg.min_geodesic_m <= geo <= cfg.max_geodesic_m:
+                continue
+            euclid = float(np.linalg.norm(start - goal))
+            ratio = geo / max(euclid, 1e-9)
+            if ratio < cfg.ratio_keep_threshold and rng.random() > 20.0 * (ratio - 0.98) ** 2:
+                continue
+            yaw = float(rng.uniform(0.0, 2.0 * math.pi))
+            out.append(
+                Episode(
+                    episode_id=f"{id_prefix}{len(out)}",
+                    scene_id=scene.scene_id,
+                    start_position=tuple(float(v) for v in start),
+                    start_rotation=tuple(float(v) for v in yaw_to_quaternion(yaw)),
+                    goal_position=tuple(float(v) for v in goal),
+                    geodesic_distance=geo,
+                )
+            )
+            break
+    return out
+
+
+def generate_split_episodes(
+    split: str, count: int, config: Config, family: str = "apartment", seed: int = 0
+) -> list[Episode]:
+    """``count`` episodes over the procedural scenes of ``split``, ``episodes_per_scene`` per house in seed
+    order; deterministic in (split, count, config, family, seed)."""
+    per = config.episodes.episodes_per_scene
+    n_scenes = math.ceil(count / per)
+    episodes: list[Episode] = []
+    for k, sid in enumerate(split_scene_ids(split, n_scenes, config, family)):
+        scene = load_scene(sid, config)
+        rng = np.random.default_rng([seed, k, 7])
+        n = min(per, count - len(episodes))
+        episodes += generate_scene_episodes(scene, n, config.episodes, config.navgrid.island_radius_min_m, rng,
+                                            id_prefix=f"{split}-{k}-")
+    return episodes
+
+
+# --------------------------------------------------------------------------------------------------- files
+def save_episodes(episodes: list[Episode], path: str | Path) -> None:
+    """Write a Habitat PointNav ``.json.gz`` atomically (tmp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with gzip.open(tmp, "wt", encoding="utf-8") as f:
+        json.dump({"episodes": [e.to_habitat() for e in episodes]}, f)
+    os.replace(tmp, path)
+
+
+def load_episodes(path: str | Path) -> list[Episode]:
+    """Read a Habitat PointNav dataset file (or the split file of a ``content/`` layout); EpisodeError on any
+    malformed content, naming the file and the episode."""
+    path = Path(path)
+    data = _read_json_gz(path)
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
+        raise EpisodeError(f"{path}: not a PointNav dataset (no 'episodes' list)")
+    raw = data["episodes"]
+    episodes = [_parse_episode(e, path, i) for i, e in enumerate(raw)]
+    content = path.parent / "content"
+    if not raw and content.is_dir():
+        for sub in sorted(content.glob("*.json.gz")):
+            episodes += load_episodes(sub)
+    return episodes
+
+
+def _read_json_gz(path: Path) -> Any:
+    if not path.is_file():
+        raise EpisodeError(f"{path}: no such episodes file")
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, EOFError, zlib.error) as err:
+        raise EpisodeError(f"{path}: not a gzip file ({err})") from err
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise EpisodeError(f"{path}: not valid JSON ({err})") from err
+
+
+def _vector(value: Any, n: int, what: str, where: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise EpisodeError(f"{where}: '{what}' must be a list of {n} numbers")
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as err:
+        raise EpisodeError(f"{where}: '{what}' must be a list of {n} numbers") from err
+    if not all(math.isfinite(v) for v in out):
+        raise EpisodeError(f"{where}: '{what}' has a non-finite value")
+    return out
+
+
+def _parse_episode(e: Any, path: Path, index: int) -> Episode:
+    where = f"{path}: episode {index}"
+    if not isinstance(e, dict):
+        raise EpisodeError(f"{where} is not an object")
+    for key in ("episode_id", "scene_id", "start_position", "start_rotation", "goals"):
+        if key not in e:
+            raise EpisodeError(f"{where} has no '{key}'")
+    where = f"{path}: episode {e['episode_id']!r}"
+    goals = e["goals"]
+    if not isinstance(goals, list) or not goals or not isinstance(goals[0], dict) or "position" not in goals[0]:
+        raise EpisodeError(f"{where}: 'goals' must be a non-empty list of objects with a 'position'")
+    rotation = _vector(e["start_rotation"], 4, "start_rotation", where)
+    if math.sqrt(sum(v * v for v in rotation)) < 1e-6:
+        raise EpisodeError(f"{where}: 'start_rotation' is a zero quaternion")
+    info = e.get("info") or {}
+    geo = info.get("geodesic_distance", float("nan")) if isinstance(info, dict) else float("nan")
+    return Episode(
+        episode_id=str(e["episode_id"]),
+        scene_id=str(e["scene_id"]),
+        start_position=_vector(e["start_position"], 3, "start_position", where),
+        start_rotation=rotation,
+        goal_position=_vector(goals[0]["position"], 3, "goals[0].position", where),
+        geodesic_distance=float(geo) if geo is not None else float("nan"),
+        goal_radius=float(goals[0].get("radius") or 0.2),
+    )
+
+
+def check_episode(episode: Episode, scene: Scene, source: str = "episodes", tolerance_m: float = 0.3) -> Episode:
+    """The episode with start and goal snapped onto the scene's navigation grid; EpisodeError if either lies more
+    than ``tolerance_m`` off the navigable area or they are on different islands."""
+    grid = scene.navgrid
+    where = f"{source}: episode {episode.episode_id!r} in {episode.scene_id}"
+    start = grid.snap(np.array(episode.start_position), tolerance_m)
+    if start is None:
+        raise EpisodeError(f"{where}: start {list(episode.start_position)} is off the navigable area")
+    goal = grid.snap(np.array(episode.goal_position), tolerance_m)
+    if goal is None:
+        raise EpisodeError(f"{where}: goal {list(episode.goal_position)} is off the navigable area")
+    if grid.island_of(start) != grid.island_of(goal):
+        raise EpisodeError(f"{where}: start and goal are on different islands (unreachable)")
+    return Episode(
+        episode_id=episode.episode_id,
+        scene_id=episode.scene_id,
+        start_position=tuple(float(v) for v in start),
+        start_rotation=episode.start_rotation,
+        goal_position=tuple(float(v) for v in goal),
+        geodesic_distance=episode.geodesic_distance,
+        goal_radius=episode.goal_radius,
+    )
