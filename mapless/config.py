@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any
 
+from mapless.errors import MaplessError
+
 SPLITS = ("train", "val", "test")
 """Scene splits of the procedural house families (disjoint seed ranges, see ``HouseConfig``)."""
 
@@ -240,11 +242,11 @@ PRESETS = {"tiny": TINY, "cpu": CPU, "paper": PAPER}
 
 
 def get_preset(name: str) -> Config:
-    """The named preset; raises ValueError naming the known ones."""
+    """The named preset; raises MaplessError naming the known ones."""
     try:
         return PRESETS[name]
     except KeyError:
-        raise ValueError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}") from None
+        raise MaplessError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}") from None
 
 
 def config_from_dict(data: dict[str, Any], cls: type = Config) -> Any:

@@ -12,13 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mapless.config import Config
+from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.mesh_io import MeshError, load_mesh
 from mapless.scenes.navgrid import NavGrid, NavGridError, build_navgrid
 from mapless.scenes.procedural import FAMILIES, House, generate_house, parse_scene_id, scene_id
 
 
-class SceneError(ValueError):
+class SceneError(MaplessError):
     """A scene that cannot be loaded or has no usable floor; the message names the scene and the problem."""
 
 

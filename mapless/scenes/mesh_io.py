@@ -46,6 +46,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 
 SUPPORTED_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
@@ -64,7 +65,7 @@ _Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0
 _READ_ERRORS = (ValueError, KeyError, IndexError, TypeError, OSError, EOFError, NotImplementedError, struct.error)
 
 
-class MeshError(ValueError):
+class MeshError(MaplessError):
     """A mesh file that cannot be loaded or saved; the message names the file and the problem."""
 
 

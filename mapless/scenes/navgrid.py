@@ -27,10 +27,11 @@ import skfmm
 from scipy import ndimage
 
 from mapless.config import AgentConfig, NavGridConfig
+from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 
 
-class NavGridError(ValueError):
+class NavGridError(MaplessError):
     """A mesh from which no usable navigation grid can be built."""
 
 
@@ -211,6 +212,12 @@ class NavGrid:
         length = math.hypot(ex - sx, ez - sz)
         t = max(0.0, t - 1e-4 / length) if length > 0 else 0.0
         return np.array([sx + t * (ex - sx), self.floor_y, sz + t * (ez - sz)])
+
+    def line_of_sight(self, start: np.ndarray, end: np.ndarray) -> bool:
+        """Whether the straight x-z segment between two navigable points stays in navigable cells."""
+        return self.is_navigable(start) and self._first_exit(
+            float(start[0]), float(start[2]), float(end[0]), float(end[2])
+        ) > 1.0
 
     def _first_exit(self, sx: float, sz: float, ex: float, ez: float) -> float:
         """Segment parameter t in [0, 1] where the segment first enters a non-navigable cell (>= 1: never).

@@ -148,7 +148,9 @@ def generate_house(seed: int, cfg: HouseConfig, family: str = "apartment") -> Ho
     office = family == "office"
     wall_h = cfg.wall_height_m + (0.4 if office else 0.0)
     t = cfg.wall_thickness_m
-    side = rng.uniform(cfg.min_size_m, cfg.max_size_m)
+    # Side lengths skewed toward small houses (mean ~10 m at the defaults) so that episode lengths resemble
+    # Gibson's (geodesic 1-30 m, mean ~6 m); the largest houses still reach max_size_m.
+    side = cfg.min_size_m + (cfg.max_size_m - cfg.min_size_m) * rng.beta(1.6, 3.6)
     other = float(np.clip(side * rng.uniform(0.6, 1.3), cfg.min_size_m, cfg.max_size_m))
     bounds = Rect(0.0, 0.0, side, other) if rng.random() < 0.5 else Rect(0.0, 0.0, other, side)
     min_room = cfg.min_room_m * (1.5 if office else 1.0)
@@ -175,7 +177,7 @@ def _partition(bounds: Rect, rng: np.random.Generator, min_room: float, corridor
     """Binary space partition into rooms; big cells may be split by a corridor strip instead of a wall."""
     out: list[Room] = []
     stack = [(bounds, 0)]
-    max_area = 40.0 if office else 22.0
+    max_area = 45.0 if office else 32.0
     while stack:
         r, depth = stack.pop()
         splittable = [ax for ax, length in (("x", r.w), ("z", r.d)) if length >= 2 * min_room + 0.2]

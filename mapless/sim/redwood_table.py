@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 from numpy.polynomial import legendre
 
+from mapless.errors import MaplessError
+
 TABLE_ROWS = 80
 """Row bins of the table (6-pixel bins of a 480-row image)."""
 TABLE_COLS = 80
@@ -50,6 +52,10 @@ FIT_DATA = "data/redwood_fit.npz"
 
 _CENTRE = (TABLE_ROWS - 1) / 2.0
 
+
+
+class RedwoodTableError(MaplessError):
+    """A Redwood distortion table file that cannot be used; the message names the file."""
 
 def redwood_lookup_stride(layout: str) -> int:
     """Stride S of ``layout`` ('v0.1.7': 4, '80x80x5': 5) in the flat lookup ``yb * 400 + xb * S + k``."""
@@ -81,22 +87,22 @@ def load_redwood_table(path: str | None) -> np.ndarray:
     if path is None:
         return evaluate_redwood_model(load_fit_params())
     if not Path(path).is_file():
-        raise ValueError(f"{path}: no such file")
+        raise RedwoodTableError(f"{path}: no such file")
     try:
         data = np.load(path, allow_pickle=False)
     except (ValueError, EOFError) as err:
-        raise ValueError(f"{path}: not a .npy array file ({err})") from err
+        raise RedwoodTableError(f"{path}: not a .npy array file ({err})") from err
     if isinstance(data, np.lib.npyio.NpzFile):
         data.close()
-        raise ValueError(f"{path}: is an .npz archive; expected a .npy array")
+        raise RedwoodTableError(f"{path}: is an .npz archive; expected a .npy array")
     if data.shape not in ((TABLE_ROWS, FLAT_WIDTH), (TABLE_ROWS, TABLE_COLS, DEPTH_BINS)):
         raise ValueError(f"{path}: table has shape {data.shape}; expected (80, 400) or (80, 80, 5)")
     if not np.issubdtype(data.dtype, np.floating):
         raise ValueError(f"{path}: table has dtype {data.dtype}; expected a float dtype")
     if not np.all(np.isfinite(data)):
-        raise ValueError(f"{path}: table has non-finite values")
+        raise RedwoodTableError(f"{path}: table has non-finite values")
     if np.any(data < 0):
-        raise ValueError(f"{path}: table has negative values")
+        raise RedwoodTableError(f"{path}: table has negative values")
     return data.reshape(TABLE_ROWS, TABLE_COLS, DEPTH_BINS).astype(np.float32)
 
 

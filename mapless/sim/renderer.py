@@ -30,6 +30,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from mapless.config import CameraConfig, SensorNoiseConfig
+from mapless.errors import MaplessError
 from mapless.geometry import camera_intrinsics
 from mapless.scenes.mesh import SceneMesh
 from mapless.sim.redwood_table import flat_lookup_table, load_redwood_table, redwood_lookup_stride
@@ -168,6 +169,10 @@ void main() {
 """
 
 
+class RendererError(MaplessError):
+    """No headless OpenGL context could be created (missing EGL / Mesa libraries)."""
+
+
 def gl_context() -> moderngl.Context:
     """This process's headless EGL context (created on first use)."""
     global _CONTEXT
@@ -175,7 +180,7 @@ def gl_context() -> moderngl.Context:
         try:
             _CONTEXT = moderngl.create_standalone_context(backend="egl")
         except Exception as err:  # moderngl raises bare Exception when EGL/Mesa is missing
-            raise RuntimeError(
+            raise RendererError(
                 f"cannot create a headless EGL OpenGL context ({err}); install libegl1 libegl-mesa0 libgl1 "
                 "libgl1-mesa-dri (scripts/install.sh does)"
             ) from err

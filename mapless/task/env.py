@@ -90,6 +90,8 @@ class PointNavEnv(gym.Env):
         self.episode: Episode | None = None
         self.pose = np.zeros(4)
         self._done = True
+        self.collided = False
+        """Whether the last step collided (ground truth, for oracles)."""
         self._last_rgb = np.zeros((h, w, 3), np.uint8)
 
     # --------------------------------------------------------------------------------------------- episodes
@@ -105,6 +107,16 @@ class PointNavEnv(gym.Env):
             self._rendered_scene = scene.scene_id
         self._goal = np.array(self.episode.goal_position)
         self._field = scene.navgrid.distance_field(self._goal)
+
+    @property
+    def goal_position(self) -> np.ndarray:
+        """World position of the current episode's goal (ground truth, for oracles and evaluation)."""
+        return self._goal
+
+    @property
+    def distance_field(self) -> np.ndarray:
+        """Geodesic distance field to the current goal over ``self.scene.navgrid`` (ground truth)."""
+        return self._field
 
     def distance_to_goal(self, position: np.ndarray | None = None) -> float:
         """Geodesic distance from ``position`` (default: the agent) to the episode goal."""
@@ -134,6 +146,7 @@ class PointNavEnv(gym.Env):
         self._collisions = 0
         self._stop_called = False
         self._done = False
+        self.collided = False
         info = self._info(np.zeros(4), False, self._d0, 0.0, 0.0)
         return self._observe(), info
 
@@ -170,6 +183,7 @@ class PointNavEnv(gym.Env):
         terminated = self._stop_called
         truncated = not terminated and self._steps >= cfg.max_episode_steps
         self._done = terminated or truncated
+        self.collided = collided
         info = self._info(ego, collided, d, succ, spl)
         return self._observe(), float(reward), terminated, truncated, info
 

@@ -27,11 +27,12 @@ from typing import Any
 import numpy as np
 
 from mapless.config import Config, EpisodeGenConfig
+from mapless.errors import MaplessError
 from mapless.geometry import quaternion_to_yaw, yaw_to_quaternion
 from mapless.scenes.catalog import Scene, load_scene, split_scene_ids
 
 
-class EpisodeError(ValueError):
+class EpisodeError(MaplessError):
     """A malformed episodes file or an episode that does not fit its scene; the message names both."""
 
 

@@ -1,0 +1,236 @@
+"""``mapless`` command line: parse arguments, build the config, call one library function, print.
+
+Errors in inputs (files, scenes, episodes, presets) print one line ``mapless: error: ...`` and exit with status 2.
+Results go to stdout or the named files; progress bars and logs go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from mapless.config import Config, get_preset
+from mapless.errors import MaplessError
+
+
+def _config(args: argparse.Namespace) -> Config:
+    return get_preset(args.preset)
+
+
+def _episodes(args: argparse.Namespace, config: Config) -> tuple[list, str]:
+    from mapless.task.episodes import generate_split_episodes, load_episodes
+
+    if getattr(args, "episodes_file", None):
+        episodes = load_episodes(args.episodes_file)
+        if args.episodes is not None:
+            episodes = episodes[: args.episodes]
+        return episodes, str(args.episodes_file)
+    count = args.episodes if args.episodes is not None else 200
+    return generate_split_episodes(args.split, count, config, family=args.family, seed=args.episode_seed), (
+        f"procedural {args.family} {args.split}"
+    )
+
+
+def _summary(result: dict[str, Any]) -> str:
+    agg = result["aggregate"]
+    parts = [f"{result['agent']} on {result['num_episodes']} episodes:"]
+    for key in ("success", "spl", "soft_spl", "distance_to_goal"):
+        a = agg[key]
+        parts.append(f"{key} {a['mean']:.3f} [{a['ci95_low']:.3f}, {a['ci95_high']:.3f}]")
+    return "  ".join(parts)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from mapless.eval.runner import evaluate, write_json
+    from mapless.task.env import PointNavEnv
+    from mapless.task.oracles import HeuristicPlanner, ShortestPathFollower
+
+    config = _config(args)
+    episodes, source = _episodes(args, config)
+    oracle = args.agent in ("oracle", "planner")
+    env = PointNavEnv(config, episodes, scenes_dir=args.scenes_dir, sensors=not oracle, source=source)
+    if args.agent == "oracle":
+        agent = ShortestPathFollower(env)
+    else:
+        agent = HeuristicPlanner(env)
+    figures = args.figures if args.figures else (str(Path(args.json).with_suffix("")) + "_figures" if args.json
+                                                 and args.json != "-" else None)
+    result = evaluate(env, agent, agent_name=args.agent, seed=args.seed, figures_dir=figures)
+    result["episodes_source"] = source
+    env.close()
+    if args.json and args.json != "-":
+        write_json(result, args.json)
+        print(_summary(result), file=sys.stderr)
+    else:
+        print(json.dumps(result, default=float))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from mapless.eval.runner import evaluate, write_json
+    from mapless.task.env import PointNavEnv
+    from mapless.task.episodes import generate_split_episodes
+    from mapless.task.oracles import HeuristicPlanner
+
+    config = _config(args)
+    out = Path(args.out)
+    print(f"mapless demo: heuristic planner (ground-truth localization), {args.episodes} test episodes of the "
+          f"embedded procedural houses, preset {config.name}", file=sys.stderr)
+    episodes = generate_split_episodes("test", args.episodes, config)
+    env = PointNavEnv(config, episodes, sensors=False, source="procedural test")
+    result = evaluate(env, HeuristicPlanner(env), agent_name="planner", figures_dir=out / "figures")
+    env.close()
+    write_json(result, out / "result.json")
+    print(_summary(result), file=sys.stderr)
+    print(f"wrote {out / 'result.json'} and {len(result['figures'])} figures in {out / 'figures'}", file=sys.stderr)
+    return 0
+
+
+def cmd_scenes_show(args: argparse.Namespace) -> int:
+    from mapless.eval.figures import plot_topdown
+    from mapless.scenes.catalog import load_scene
+
+    config = _config(args)
+    scene = load_scene(args.scene, config, floor_y=args.floor_y, z_up=args.z_up)
+    plot_topdown(scene.navgrid, args.out, title=args.scene)
+    grid = scene.navgrid
+    info = {"scene": args.scene, "png": args.out, "triangles": int(len(scene.mesh.faces)),
+            "navigable_m2": float(grid.navigable.sum() * grid.cell_m**2), "islands": int(grid.islands.max()),
+            "floor_y": grid.floor_y}
+    print(json.dumps(info))
+    return 0
+
+
+def cmd_scenes_generate(args: argparse.Namespace) -> int:
+    from mapless.scenes.catalog import load_scene, split_scene_ids
+    from mapless.scenes.mesh_io import save_mesh_glb
+
+    config = _config(args)
+    out = Path(args.out)
+    written = []
+    for sid in split_scene_ids(args.split, args.count, config, args.family):
+        scene = load_scene(sid, config)
+        path = out / (sid.replace("/", "_") + ".glb")
+        save_mesh_glb(scene.mesh, path)
+        written.append(str(path))
+        print(f"wrote {path}", file=sys.stderr)
+    print(json.dumps({"scenes": written}))
+    return 0
+
+
+def cmd_episodes_generate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from mapless.scenes.catalog import load_scene
+    from mapless.task.episodes import generate_scene_episodes, generate_split_episodes, save_episodes
+
+    config = _config(args)
+    if args.scene:
+        scene = load_scene(args.scene, config, floor_y=args.floor_y, z_up=args.z_up)
+        episodes = generate_scene_episodes(scene, args.count, config.episodes, config.navgrid.island_radius_min_m,
+                                           np.random.default_rng(args.episode_seed))
+    else:
+        episodes = generate_split_episodes(args.split, args.count, config, family=args.family,
+                                           seed=args.episode_seed)
+    save_episodes(episodes, args.out)
+    geo = [e.geodesic_distance for e in episodes]
+    print(json.dumps({"episodes": len(episodes), "file": args.out, "geodesic_mean_m": float(np.mean(geo)),
+                      "geodesic_min_m": float(np.min(geo)), "geodesic_max_m": float(np.max(geo))}))
+    return 0
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from mapless.eval.bench_sim import bench_sim
+
+    result = bench_sim(preset_names=tuple(args.presets.split(",")), steps=args.steps, repeats=args.repeats)
+    print(json.dumps(result))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mapless", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--preset", default="cpu", help="tiny | cpu | paper (default cpu)")
+
+    def episode_source(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--split", default="test", choices=("train", "val", "test"))
+        p.add_argument("--family", default="apartment", choices=("apartment", "office"))
+        p.add_argument("--episodes", type=int, default=None, help="number of episodes (default 200)")
+        p.add_argument("--episodes-file", default=None, help="Habitat PointNav .json.gz instead of a split")
+        p.add_argument("--scenes-dir", default=None, help="root that mesh scene ids in the episodes file are under")
+        p.add_argument("--episode-seed", type=int, default=0, help="seed of episode generation")
+
+    p = sub.add_parser("demo", help="run the main job on the embedded default and write results and figures")
+    common(p)
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--out", default="outputs/demo")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("eval", help="evaluate an agent on an episode set")
+    common(p)
+    episode_source(p)
+    p.add_argument("--agent", required=True, choices=("oracle", "planner"),
+                   help="oracle: shortest-path follower; planner: the paper's heuristic planner (both GT)")
+    p.add_argument("--json", default="-", help="result JSON path ('-' = stdout)")
+    p.add_argument("--figures", default=None, help="folder for top-down maps (default: next to --json)")
+    p.add_argument("--seed", type=int, default=0, help="episode i runs with seed + i")
+    p.set_defaults(func=cmd_eval)
+
+    scenes = sub.add_parser("scenes", help="procedural houses and mesh scenes").add_subparsers(
+        dest="scenes_command", required=True)
+    p = scenes.add_parser("show", help="write a top-down PNG of a scene's navigation grid")
+    common(p)
+    p.add_argument("scene", help="procedural/<family>/<seed> or a mesh path (.glb .gltf .obj .ply)")
+    p.add_argument("--out", default="scene.png")
+    p.add_argument("--floor-y", type=float, default=None, help="floor height for meshes (default: largest floor)")
+    p.add_argument("--z-up", action="store_true", help="the mesh is z-up (rotate to Habitat's y-up)")
+    p.set_defaults(func=cmd_scenes_show)
+    p = scenes.add_parser("generate", help="export procedural houses of a split as .glb meshes")
+    common(p)
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--family", default="apartment", choices=("apartment", "office"))
+    p.add_argument("--count", type=int, default=1)
+    p.add_argument("--out", default="outputs/scenes")
+    p.set_defaults(func=cmd_scenes_generate)
+
+    episodes = sub.add_parser("episodes", help="PointNav episodes").add_subparsers(dest="episodes_command",
+                                                                                   required=True)
+    p = episodes.add_parser("generate", help="write Habitat-format episodes for a split or a mesh scene")
+    common(p)
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--family", default="apartment", choices=("apartment", "office"))
+    p.add_argument("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split")
+    p.add_argument("--floor-y", type=float, default=None)
+    p.add_argument("--z-up", action="store_true")
+    p.add_argument("--count", type=int, default=100)
+    p.add_argument("--episode-seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .json.gz")
+    p.set_defaults(func=cmd_episodes_generate)
+
+    bench = sub.add_parser("bench", help="throughput benchmarks (JSON on stdout)").add_subparsers(
+        dest="bench_command", required=True)
+    p = bench.add_parser("sim", help="raw render FPS, env steps/s, 2-process vector env steps/s")
+    p.add_argument("--json", action="store_true", help="print the JSON result (always on; kept for scripts)")
+    p.add_argument("--presets", default="cpu,paper")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--repeats", type=int, default=3)
+    p.set_defaults(func=cmd_bench_sim)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MaplessError as err:
+        print(f"mapless: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""Evaluation: run an agent on an episode set, collect per-episode metrics, aggregate, write JSON and figures.
+
+Each episode ``i`` runs from ``env.reset(seed=seed + i, options={"episode_index": i})``, so any episode replays
+alone and results do not depend on which episodes ran before. The result JSON holds the config, seed, software
+versions, per-episode metrics (success, spl, soft_spl, distance_to_goal, geodesic_distance, path_length, steps,
+collisions) and their means with 95 % intervals.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from mapless.task.env import PointNavEnv
+from mapless.task.metrics import mean_ci95
+
+METRICS = ("success", "spl", "soft_spl", "distance_to_goal", "geodesic_distance", "path_length", "steps",
+           "collisions")
+
+
+class Agent(Protocol):
+    """The shape of ``habitat.Agent``."""
+
+    def reset(self) -> None: ...
+
+    def act(self, observations: dict[str, np.ndarray]) -> int: ...
+
+
+@dataclass
+class EpisodeRecord:
+    """Metrics and trajectory of one evaluated episode."""
+
+    metrics: dict[str, Any]
+    positions_xz: np.ndarray
+    """(T + 1, 2) true x-z positions, start included."""
+    estimated_xz: np.ndarray | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def run_episode(env: PointNavEnv, agent: Agent, index: int, seed: int) -> EpisodeRecord:
+    """Run one episode to its end; returns its metrics and true trajectory."""
+    obs, info = env.reset(seed=seed + index, options={"episode_index": index})
+    agent.reset()
+    positions = [info["pose"][[0, 2]]]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        positions.append(info["pose"][[0, 2]])
+        done = terminated or truncated
+    metrics = {
+        "episode_id": info["episode_id"],
+        "scene_id": info["scene_id"],
+        "success": info["success"],
+        "spl": info["spl"],
+        "soft_spl": info["softspl"],
+        "distance_to_goal": info["distance_to_goal"],
+        "geodesic_distance": info["geodesic_distance"],
+        "path_length": info["path_length"],
+        "steps": info["steps"],
+        "collisions": info["collisions"],
+    }
+    estimated = getattr(agent, "estimated_trajectory_xz", None)
+    return EpisodeRecord(metrics=metrics, positions_xz=np.array(positions),
+                         estimated_xz=None if estimated is None else np.array(estimated))
+
+
+def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean and 95 % interval of every metric over episodes."""
+    return {m: mean_ci95([e[m] for e in episodes]) for m in METRICS}
+
+
+def software_versions() -> dict[str, str]:
+    import gymnasium
+    import moderngl
+    import torch
+
+    from mapless import __version__
+
+    return {
+        "mapless": __version__,
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "moderngl": moderngl.__version__,
+        "platform": platform.platform(),
+    }
+
+
+def evaluate(
+    env: PointNavEnv,
+    agent: Agent,
+    *,
+    agent_name: str,
+    count: int | None = None,
+    seed: int = 0,
+    figures_dir: str | Path | None = None,
+    max_maps: int = 12,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate ``agent`` on the first ``count`` episodes of ``env`` (all by default); returns the result dict and
+    writes top-down maps of the first ``max_maps`` episodes and a success-vs-distance plot to ``figures_dir``."""
+    from mapless.eval.figures import plot_success_vs_distance, plot_topdown
+
+    n = len(env.episodes) if count is None else min(count, len(env.episodes))
+    records = []
+    figures = []
+    bar = tqdm(range(n), desc=f"eval {agent_name}", file=sys.stderr, disable=not progress)
+    for i in bar:
+        rec = run_episode(env, agent, i, seed)
+        records.append(rec.metrics)
+        if figures_dir is not None and i < max_maps:
+            path = Path(figures_dir) / f"episode_{i:03d}_{rec.metrics['episode_id']}.png"
+            m = rec.metrics
+            plot_topdown(
+                env.scene.navgrid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz,
+                start_xz=rec.positions_xz[0], goal_xz=env.goal_position[[0, 2]],
+                success_distance_m=env.config.task.success_distance_m,
+                title=f"{agent_name} | {m['scene_id']} ep {m['episode_id']} | success {m['success']:.0f} "
+                      f"SPL {m['spl']:.2f} | d0 {m['geodesic_distance']:.1f} m",
+            )
+            figures.append(str(path))
+        running = np.mean([r["success"] for r in records]), np.mean([r["spl"] for r in records])
+        bar.set_postfix(success=f"{running[0]:.3f}", spl=f"{running[1]:.3f}")
+    if figures_dir is not None and records:
+        path = Path(figures_dir) / "success_vs_distance.png"
+        plot_success_vs_distance(records, path)
+        figures.append(str(path))
+    return {
+        "agent": agent_name,
+        "preset": env.config.name,
+        "seed": seed,
+        "num_episodes": n,
+        "aggregate": aggregate(records),
+        "episodes": records,
+        "figures": figures,
+        "config": env.config.to_dict(),
+        "versions": software_versions(),
+    }
+
+
+def write_json(result: dict[str, Any], path: str | Path) -> None:
+    """Write a result dict as JSON atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj)}")

@@ -1,0 +1,119 @@
+"""Ground-truth oracles: a shortest-path follower and the paper's heuristic planner.
+
+Both read the true pose and the geodesic distance field of the environment (privileged information no learned
+agent gets) and follow the ``habitat.Agent`` shape: ``reset()`` then ``act(observations) -> action``.
+
+* ``ShortestPathFollower`` (like habitat-lab's ``ShortestPathFollower``): turn toward the next waypoint of the
+  geodesic path until within half a turn of it, then move forward; STOP inside the stop radius. Without sliding
+  a noisy step can pin it against a corner it aims past, so after a collision it takes one step of the planner's
+  primitive choice instead.
+* ``HeuristicPlanner`` (Partsey et al., section 2.2): evaluate the primitives "turn left/right N times, then move
+  forward" with noiseless motion and collision filtering, pick the one whose end point has the smallest
+  geodesic distance to the goal, execute only its first action and re-plan. It bounds what a perfectly
+  localized agent reaches under the v2 noise (the paper: 98.6 % Success, 84.5 SPL on Gibson).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapless.geometry import compose, to_agent_frame
+from mapless.sim.actuation_noise import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, noiseless_egomotion
+from mapless.task.env import PointNavEnv
+
+
+def next_waypoint(env: PointNavEnv, lookahead_m: float) -> np.ndarray:
+    """The farthest point, up to ``lookahead_m`` along the steepest descent of the goal's distance field from the
+    agent, that the agent sees in a straight navigable line (string pulling on the grid path)."""
+    grid, field = env.scene.navgrid, env.distance_field
+    pos = env.pose[:3]
+    goal = env.goal_position
+    if grid.distance_at(field, pos) <= lookahead_m and grid.line_of_sight(pos, goal):
+        return goal
+    row, col = grid.cell_of(pos)
+    rows, cols = field.shape
+    best = pos
+    travelled = 0.0
+    for _ in range(int(lookahead_m / grid.cell_m) * 2 + 2):
+        r0, r1, c0, c1 = max(row - 1, 0), min(row + 2, rows), max(col - 1, 0), min(col + 2, cols)
+        block = field[r0:r1, c0:c1]
+        k = int(np.argmin(block))
+        nr, nc = r0 + k // block.shape[1], c0 + k % block.shape[1]
+        if field[nr, nc] >= field[row, col]:
+            break
+        travelled += grid.cell_m * math.hypot(nr - row, nc - col)
+        row, col = nr, nc
+        p = grid.cell_center(row, col)
+        if grid.line_of_sight(pos, p):
+            best = p
+        if travelled >= lookahead_m:
+            break
+    return best
+
+
+def best_primitive(env: PointNavEnv) -> tuple[float, int]:
+    """(geodesic distance after, first action) of the best primitive "k turns, then one step forward" (k up to half a
+    revolution each way), simulated without noise but with collision filtering; ties go to fewer turns."""
+    grid, field, motion = env.scene.navgrid, env.distance_field, env.config.motion
+    n_turns = int(round(360.0 / motion.turn_deg))
+    forward = noiseless_egomotion(MOVE_FORWARD, motion)
+    turn = math.radians(motion.turn_deg)
+    best = (math.inf, 0)
+    for k in sorted(range(-(n_turns // 2) + 1, n_turns // 2 + 1), key=abs):
+        pose = env.pose.copy()
+        pose[3] += k * turn
+        end = grid.try_step(pose[:3], compose(pose, forward)[:3])
+        value = grid.distance_at(field, end)
+        if value < best[0] - 1e-9:
+            best = (value, k)
+    value, k = best
+    return value, MOVE_FORWARD if k == 0 else TURN_LEFT if k > 0 else TURN_RIGHT
+
+
+class ShortestPathFollower:
+    """Greedy follower of the geodesic path on ground-truth pose."""
+
+    def __init__(self, env: PointNavEnv, lookahead_m: float = 0.5, stop_radius_m: float = 0.25) -> None:
+        self.env = env
+        self.lookahead_m = lookahead_m
+        self.stop_radius_m = stop_radius_m
+
+    def reset(self) -> None:
+        """Nothing to reset: the follower is memoryless."""
+
+    def act(self, observations: dict | None = None) -> int:
+        env = self.env
+        if env.distance_to_goal() < self.stop_radius_m:
+            return STOP
+        if env.collided:
+            return best_primitive(env)[1]
+        xz = to_agent_frame(env.pose, next_waypoint(env, self.lookahead_m))
+        angle = math.atan2(-xz[0], -xz[1])
+        half_turn = math.radians(env.config.motion.turn_deg) / 2
+        if abs(angle) > half_turn:
+            return TURN_LEFT if angle > 0 else TURN_RIGHT
+        return MOVE_FORWARD
+
+
+class HeuristicPlanner:
+    """The paper's oracle planner: best "turn x N, then forward" primitive by geodesic distance, first action only."""
+
+    def __init__(self, env: PointNavEnv, stop_radius_m: float = 0.2, min_gain_m: float = 0.02) -> None:
+        self.env = env
+        self.stop_radius_m = stop_radius_m
+        self.min_gain_m = min_gain_m
+
+    def reset(self) -> None:
+        """Nothing to reset: the planner re-plans from the true pose every step."""
+
+    def act(self, observations: dict | None = None) -> int:
+        env = self.env
+        d = env.distance_to_goal()
+        if d < self.stop_radius_m:
+            return STOP
+        value, action = best_primitive(env)
+        if d < env.config.task.success_distance_m and value > d - self.min_gain_m:
+            return STOP
+        return action

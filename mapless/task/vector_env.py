@@ -1,0 +1,315 @@
+"""``VectorPointNavEnv``: N ``PointNavEnv`` instances, each in its own spawned worker process, stepped in lockstep.
+
+The batched API mirrors Gymnasium's ``AsyncVectorEnv`` (``reset`` -> ``(obs, infos)``, ``step`` -> ``(obs, rewards,
+terminated, truncated, infos)``, ``single_observation_space`` / ``observation_space``), with two differences:
+``infos`` is a list of N per-env info dicts rather than a dict of arrays, and the final observation of a finished
+episode is not returned (PointNav ends on STOP or on the step limit, and the DD-PPO recipe treats both as done).
+
+**Observations**: a dict of stacked arrays ``rgb`` (N, H, W, 3) uint8, ``depth`` (N, H, W, 1) float32,
+``pointgoal`` (N, 2) float32. Each worker writes its row into one ``multiprocessing.shared_memory`` buffer per key;
+only actions, rewards, flags and info dicts travel over the pipes. ``reset`` and ``step`` return copies, so a
+returned batch stays valid after the next call.
+
+**Autoreset, same-step** (Gymnasium's ``AutoresetMode.SAME_STEP``): when env i's episode ends in ``step``,
+``rewards[i]``, ``terminated[i]`` and ``truncated[i]`` are those of the finished episode's last step, the worker has
+already reset the env, ``obs[i]`` is the first observation of the next episode and ``infos[i]`` is the reset info
+of that episode plus ``infos[i]["final_info"]``, the info of the finished episode's last step (its measures:
+``success``, ``spl``, ``softspl``, ...). The next ``step`` action of env i therefore acts in the new episode.
+
+**Seeds**: env i is seeded ``seed + i``. The first ``reset()`` uses the constructor's ``seed``; ``reset(seed=s)``
+reseeds with ``s + i`` (rewinding each env to its first episode); a later ``reset()`` continues each env's stream
+and moves it to its next episode, like ``PointNavEnv.reset``.
+
+**Processes**: workers use the ``spawn`` start method, so no GL context is ever inherited (a forked child of a
+process that made one hangs, RENDERER_FACTS), and set ``LP_NUM_THREADS`` (llvmpipe rasterizer threads, read at
+context creation) before their env creates a renderer. A worker exception, a worker that dies, or one that does
+not answer within ``timeout_s`` raises ``RuntimeError`` in the parent naming the worker; the vector env is then
+closed. ``close()`` (also run on garbage collection and at interpreter exit) stops the workers and unlinks the
+shared memory.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import traceback
+import weakref
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
+
+from mapless.config import Config
+from mapless.task.env import PointNavEnv
+from mapless.task.episodes import Episode
+
+_SHUTDOWN_JOIN_S = 5.0
+"""How long ``close`` waits for a worker to exit on its own before terminating it."""
+
+
+class VectorPointNavEnv:
+    """N ``PointNavEnv`` workers in spawned processes; see the module docstring for observations, autoreset and
+    seeds. ``episode_shards[i]`` is the episode list of env i."""
+
+    def __init__(
+        self,
+        config: Config,
+        episode_shards: list[list[Episode]],
+        *,
+        sensors: bool = True,
+        lp_num_threads: int | None = 1,
+        scenes_dir: str | Path | None = None,
+        seed: int = 0,
+        timeout_s: float = 120.0,
+    ) -> None:
+        if not episode_shards:
+            raise ValueError("VectorPointNavEnv needs at least one episode shard")
+        for i, shard in enumerate(episode_shards):
+            if not shard:
+                raise ValueError(f"episode shard {i} is empty")
+        if lp_num_threads is not None and lp_num_threads < 0:
+            raise ValueError(f"lp_num_threads={lp_num_threads} < 0")
+        self.num_envs = len(episode_shards)
+        self.config = config
+        self.lp_num_threads = lp_num_threads
+        self.seed = seed
+        self.timeout_s = timeout_s
+        self._needs_reset = True
+        self._seeded = False
+        # The finalizer owns these containers; it must not reference self.
+        self._processes: list[BaseProcess] = []
+        self._conns: list[Connection] = []
+        self._shms: list[SharedMemory] = []
+        self._arrays: dict[str, np.ndarray] = {}
+        self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._conns, self._shms, self._arrays)
+
+        ctx = mp.get_context("spawn")
+        for i, shard in enumerate(episode_shards):
+            parent_conn, child_conn = ctx.Pipe()
+            proc = ctx.Process(
+                target=_worker,
+                args=(i, config, list(shard), sensors, lp_num_threads, scenes_dir, child_conn),
+                name=f"VectorPointNavEnv-worker-{i}",
+                daemon=True,
+            )
+            proc.start()
+            child_conn.close()  # the parent keeps only its end, so a dead worker reads as EOF
+            self._processes.append(proc)
+            self._conns.append(parent_conn)
+
+        ready = [self._receive(i) for i in range(self.num_envs)]
+        self.single_observation_space, self.single_action_space = ready[0]
+        for i, (obs_space, act_space) in enumerate(ready[1:], start=1):
+            if obs_space != self.single_observation_space or act_space != self.single_action_space:
+                self.close()
+                raise RuntimeError(f"worker {i}: its spaces differ from worker 0's")
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+        layout = {}
+        for key, space in self.single_observation_space.spaces.items():
+            if not isinstance(space, spaces.Box):
+                self.close()
+                raise RuntimeError(f"observation {key!r} is a {type(space).__name__}; only Box spaces are shared")
+            shape = (self.num_envs, *space.shape)
+            nbytes = int(np.prod(shape)) * space.dtype.itemsize
+            shm = SharedMemory(create=True, size=max(nbytes, 1))
+            self._shms.append(shm)
+            self._arrays[key] = np.ndarray(shape, dtype=space.dtype, buffer=shm.buf)
+            layout[key] = (shm.name, shape, space.dtype.str)
+        self._broadcast([("attach", layout)] * self.num_envs)
+
+    # ------------------------------------------------------------------------------------------------- API
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+        """Reset every env (seeds in the module docstring); observations (N, ...) and N reset infos."""
+        if seed is None and not self._seeded:
+            seed = self.seed
+        self._seeded = True
+        seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
+        infos = self._broadcast([("reset", s) for s in seeds])
+        self._needs_reset = False
+        return self._observations(), infos
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """One step of every env with ``actions`` (N,) ints in Discrete(4); returns observations (N, ...),
+        rewards (N,) float64, terminated (N,) bool, truncated (N,) bool and N infos, with same-step autoreset."""
+        if self.closed:
+            raise RuntimeError("VectorPointNavEnv is closed")
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset()")
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"actions has shape {actions.shape}, expected ({self.num_envs},)")
+        if not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
+        results = self._broadcast([("step", int(a)) for a in actions])
+        rewards = np.array([r[0] for r in results], dtype=np.float64)
+        terminated = np.array([r[1] for r in results], dtype=bool)
+        truncated = np.array([r[2] for r in results], dtype=bool)
+        infos = [r[3] for r in results]
+        return self._observations(), rewards, terminated, truncated, infos
+
+    def close(self) -> None:
+        """Stop the workers and unlink the shared memory (idempotent)."""
+        self._needs_reset = True
+        self._finalizer()
+
+    @property
+    def closed(self) -> bool:
+        return not self._finalizer.alive
+
+    def __enter__(self) -> VectorPointNavEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -------------------------------------------------------------------------------------------- plumbing
+    def _observations(self) -> dict[str, np.ndarray]:
+        return {key: array.copy() for key, array in self._arrays.items()}
+
+    def _broadcast(self, messages: list[tuple[str, Any]]) -> list[Any]:
+        """Send message i to worker i, then collect every answer (raising on the first failure)."""
+        if self.closed:
+            raise RuntimeError("VectorPointNavEnv is closed")
+        for i, message in enumerate(messages):
+            try:
+                self._conns[i].send(message)
+            except (BrokenPipeError, ConnectionResetError) as err:
+                raise self._failure(i, f"cannot send to the worker ({err}); {self._exit_status(i)}") from err
+        return [self._receive(i) for i in range(self.num_envs)]
+
+    def _receive(self, index: int) -> Any:
+        conn = self._conns[index]
+        if not conn.poll(self.timeout_s):
+            raise self._failure(index, f"no answer within {self.timeout_s:g} s")
+        try:
+            status, payload = conn.recv()
+        except EOFError as err:
+            raise self._failure(index, self._exit_status(index)) from err
+        if status == "error":
+            message, worker_traceback = payload
+            failure = self._failure(index, message)
+            failure.add_note(f"worker {index} traceback:\n{worker_traceback}")
+            raise failure
+        return payload
+
+    def _exit_status(self, index: int) -> str:
+        proc = self._processes[index]
+        proc.join(timeout=1.0)
+        return f"the worker exited with code {proc.exitcode}" if proc.exitcode is not None else "the worker hung up"
+
+    def _failure(self, index: int, message: str) -> RuntimeError:
+        """Close everything (the other workers' state is no longer in step) and build the error to raise."""
+        self.close()
+        return RuntimeError(f"VectorPointNavEnv worker {index}: {message}")
+
+
+def _shutdown(
+    processes: list[BaseProcess], conns: list[Connection], shms: list[SharedMemory], arrays: dict[str, np.ndarray]
+) -> None:
+    """Ask the workers to exit, terminate those that do not, and free the shared memory."""
+    for conn, proc in zip(conns, processes):
+        if proc.is_alive():
+            try:
+                conn.send(("close", None))
+            except (BrokenPipeError, ConnectionResetError):
+                continue  # already gone; join below reaps it
+    for proc in processes:
+        proc.join(timeout=_SHUTDOWN_JOIN_S)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout=_SHUTDOWN_JOIN_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+    for conn in conns:
+        conn.close()
+    arrays.clear()  # drop the views first: a SharedMemory with exported buffers cannot close
+    for shm in shms:
+        shm.close()
+        try:
+            shm.unlink()
+        except FileNotFoundError:
+            continue  # unlinked by someone else; nothing left to free
+    processes.clear()
+    conns.clear()
+    shms.clear()
+
+
+def _worker(
+    index: int,
+    config: Config,
+    episodes: list[Episode],
+    sensors: bool,
+    lp_num_threads: int | None,
+    scenes_dir: str | Path | None,
+    conn: Connection,
+) -> None:
+    """Worker loop: build the env, report its spaces, attach the shared buffers, then serve reset/step until
+    'close' or the parent hangs up. Every exception is sent back as ("error", (message, traceback))."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it closes us
+    if lp_num_threads is not None:
+        os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
+    env: PointNavEnv | None = None
+    shms: list[SharedMemory] = []
+    rows: dict[str, np.ndarray] = {}
+    try:
+        try:
+            env = PointNavEnv(config, episodes, scenes_dir=scenes_dir, sensors=sensors,
+                              source=f"vector env shard {index}")
+            conn.send(("ok", (env.observation_space, env.action_space)))
+        except Exception as err:  # forwarded to the parent, which raises it
+            conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
+        while True:
+            try:
+                command, data = conn.recv()
+            except EOFError:
+                return  # the parent is gone
+            if command == "close":
+                return
+            try:
+                if env is None:
+                    raise RuntimeError("the environment failed to build")
+                if command == "attach":
+                    for key, (name, shape, dtype) in data.items():
+                        shm = SharedMemory(name=name)
+                        shms.append(shm)
+                        rows[key] = np.ndarray(shape, dtype=np.dtype(dtype), buffer=shm.buf)[index]
+                    conn.send(("ok", None))
+                elif command == "reset":
+                    obs, info = env.reset(seed=data)
+                    _write(rows, obs)
+                    conn.send(("ok", info))
+                elif command == "step":
+                    obs, reward, terminated, truncated, info = env.step(data)
+                    if terminated or truncated:
+                        final_info = info
+                        obs, info = env.reset()
+                        info["final_info"] = final_info
+                    _write(rows, obs)
+                    conn.send(("ok", (reward, terminated, truncated, info)))
+                else:
+                    raise RuntimeError(f"unknown command {command!r}")
+            except Exception as err:  # forwarded to the parent, which raises it
+                conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
+    finally:
+        rows.clear()
+        for shm in shms:
+            shm.close()
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+def _write(rows: dict[str, np.ndarray], obs: dict[str, np.ndarray]) -> None:
+    for key, row in rows.items():
+        row[...] = obs[key]
