@@ -16,6 +16,13 @@ from mapless.config import Config, get_preset
 from mapless.errors import MaplessError
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
 def _config(args: argparse.Namespace) -> Config:
     return get_preset(args.preset)
 
@@ -150,8 +157,16 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line, like every other input error."""
+
+    def error(self, message: str) -> None:
+        print(f"mapless: error: {self.prog}: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mapless", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="mapless", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
@@ -160,14 +175,14 @@ def build_parser() -> argparse.ArgumentParser:
     def episode_source(p: argparse.ArgumentParser) -> None:
         p.add_argument("--split", default="test", choices=("train", "val", "test"))
         p.add_argument("--family", default="apartment", choices=("apartment", "office"))
-        p.add_argument("--episodes", type=int, default=None, help="number of episodes (default 200)")
+        p.add_argument("--episodes", type=_positive_int, default=None, help="number of episodes (default 200)")
         p.add_argument("--episodes-file", default=None, help="Habitat PointNav .json.gz instead of a split")
         p.add_argument("--scenes-dir", default=None, help="root that mesh scene ids in the episodes file are under")
         p.add_argument("--episode-seed", type=int, default=0, help="seed of episode generation")
 
     p = sub.add_parser("demo", help="run the main job on the embedded default and write results and figures")
     common(p)
-    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--episodes", type=_positive_int, default=5)
     p.add_argument("--out", default="outputs/demo")
     p.set_defaults(func=cmd_demo)
 
@@ -194,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--family", default="apartment", choices=("apartment", "office"))
-    p.add_argument("--count", type=int, default=1)
+    p.add_argument("--count", type=_positive_int, default=1)
     p.add_argument("--out", default="outputs/scenes")
     p.set_defaults(func=cmd_scenes_generate)
 
@@ -207,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split")
     p.add_argument("--floor-y", type=float, default=None)
     p.add_argument("--z-up", action="store_true")
-    p.add_argument("--count", type=int, default=100)
+    p.add_argument("--count", type=_positive_int, default=100)
     p.add_argument("--episode-seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output .json.gz")
     p.set_defaults(func=cmd_episodes_generate)
@@ -224,7 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
     try:
         return args.func(args)
     except MaplessError as err:

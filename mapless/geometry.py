@@ -74,6 +74,11 @@ def compose(pose: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """Apply ``motion`` (expressed in ``pose``'s agent frame) to ``pose``; both (..., 4) float64."""
     pose = np.asarray(pose, dtype=np.float64)
     motion = np.asarray(motion, dtype=np.float64)
+    if pose.shape == (4,) and motion.shape == (4,):  # scalar fast path (every env step)
+        x, y, z, yaw = pose.tolist()
+        dx, dy, dz, dyaw = motion.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([x + c * dx + s * dz, y + dy, z - s * dx + c * dz, wrap_angle(yaw + dyaw)])
     c, s = np.cos(pose[..., 3]), np.sin(pose[..., 3])
     dx, dy, dz = motion[..., 0], motion[..., 1], motion[..., 2]
     out = np.empty(np.broadcast_shapes(pose.shape, motion.shape))
@@ -87,6 +92,10 @@ def compose(pose: np.ndarray, motion: np.ndarray) -> np.ndarray:
 def inverse(pose: np.ndarray) -> np.ndarray:
     """The inverse rigid motion: ``compose(p, inverse(p))`` is the identity (0, 0, 0, 0)."""
     pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape == (4,):
+        x, y, z, yaw = pose.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([-(c * x - s * z), -y, -(s * x + c * z), wrap_angle(-yaw)])
     c, s = np.cos(pose[..., 3]), np.sin(pose[..., 3])
     x, y, z = pose[..., 0], pose[..., 1], pose[..., 2]
     out = np.empty(pose.shape)

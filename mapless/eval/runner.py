@@ -112,24 +112,27 @@ def evaluate(
 
     n = len(env.episodes) if count is None else min(count, len(env.episodes))
     records = []
-    figures = []
+    maps = []
     bar = tqdm(range(n), desc=f"eval {agent_name}", file=sys.stderr, disable=not progress)
     for i in bar:
         rec = run_episode(env, agent, i, seed)
         records.append(rec.metrics)
         if figures_dir is not None and i < max_maps:
-            path = Path(figures_dir) / f"episode_{i:03d}_{rec.metrics['episode_id']}.png"
-            m = rec.metrics
-            plot_topdown(
-                env.scene.navgrid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz,
-                start_xz=rec.positions_xz[0], goal_xz=env.goal_position[[0, 2]],
-                success_distance_m=env.config.task.success_distance_m,
-                title=f"{agent_name} | {m['scene_id']} ep {m['episode_id']} | success {m['success']:.0f} "
-                      f"SPL {m['spl']:.2f} | d0 {m['geodesic_distance']:.1f} m",
-            )
-            figures.append(str(path))
+            maps.append((rec, env.scene.navgrid, env.goal_position[[0, 2]].copy()))
         running = np.mean([r["success"] for r in records]), np.mean([r["spl"] for r in records])
         bar.set_postfix(success=f"{running[0]:.3f}", spl=f"{running[1]:.3f}")
+    # Figures are written only once every episode has run, so a failed run leaves earlier figures untouched.
+    figures = []
+    for i, (rec, grid, goal_xz) in enumerate(maps):
+        m = rec.metrics
+        path = Path(figures_dir) / f"episode_{i:03d}_{m['episode_id']}.png"
+        plot_topdown(
+            grid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz, start_xz=rec.positions_xz[0],
+            goal_xz=goal_xz, success_distance_m=env.config.task.success_distance_m,
+            title=f"{agent_name} | {m['scene_id']} ep {m['episode_id']} | success {m['success']:.0f} "
+                  f"SPL {m['spl']:.2f} | d0 {m['geodesic_distance']:.1f} m",
+        )
+        figures.append(str(path))
     if figures_dir is not None and records:
         path = Path(figures_dir) / "success_vs_distance.png"
         plot_success_vs_distance(records, path)

@@ -60,6 +60,9 @@ def load_scene(
             grid = build_navgrid(house.mesh, config.agent, config.navgrid, floor_y=0.0, source=sid)
             return Scene(scene_id=sid, mesh=house.mesh, navgrid=grid, house=house)
         path = resolve_mesh_path(sid, scenes_dir)
+        if not path.exists():
+            looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
+            raise SceneError(f"{path}: no such scene file{looked}")
         mesh = load_mesh(path, z_up=z_up)
         grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=str(path))
         return Scene(scene_id=sid, mesh=mesh, navgrid=grid)

@@ -272,6 +272,7 @@ def save_mesh_glb(mesh: SceneMesh, path: str | Path) -> None:
         )
         scene.add_geometry(part, geom_name=f"layer_{layer}" if layer >= 0 else "untextured")
     data = scene.export(file_type="glb")
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:
         tmp.write_bytes(data)

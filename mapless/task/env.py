@@ -24,8 +24,9 @@ Ground truth never appears in observations; ``info`` carries it for training and
 steps, STOP included in the count. Stepping after the end raises.
 
 **Episodes**: ``reset(seed=s)`` reseeds the environment's generator and rewinds to the first episode;
-``reset()`` moves to the next episode (cycling); ``reset(options={"episode_index": i})`` picks one. Sensor
-noise and actuation noise are drawn from ``self.np_random``, so a seed replays an episode exactly.
+``reset()`` moves to the next episode (cycling); ``reset(options={"episode_index": i})`` picks one. Actuation
+noise is drawn from ``self.np_random`` and sensor noise from a generator seeded from it at reset, so a seed
+replays an episode exactly, and the trajectory of an action sequence does not depend on ``sensors``.
 
 ``sensors=False`` skips rendering (observations hold zeros) for agents that use ground truth only (oracles),
 which is much faster.
@@ -43,7 +44,7 @@ from gymnasium import spaces
 
 from mapless.config import Config
 from mapless.geometry import compose, make_pose, polar_goal, relative
-from mapless.scenes.catalog import Scene, SceneCache
+from mapless.scenes.catalog import Scene, SceneCache, SceneError
 from mapless.sim.actuation_noise import STOP, sample_egomotion
 from mapless.sim.renderer import Renderer
 from mapless.task import metrics
@@ -97,7 +98,10 @@ class PointNavEnv(gym.Env):
     # --------------------------------------------------------------------------------------------- episodes
     def _load_episode(self, index: int) -> None:
         raw = self.episodes[index]
-        scene = self._scenes.get(raw.scene_id, floor_y=raw.start_position[1])
+        try:
+            scene = self._scenes.get(raw.scene_id, floor_y=raw.start_position[1])
+        except SceneError as err:
+            raise SceneError(f"{self.source}: episode {raw.episode_id!r}: {err}") from err
         self.episode = check_episode(raw, scene, self.source)
         self.scene = scene
         if self.sensors and self._rendered_scene != scene.scene_id:
@@ -139,6 +143,9 @@ class PointNavEnv(gym.Env):
         ep = self.episode
         self.pose = make_pose(ep.start_position, ep.start_yaw)
         self._pointgoal = polar_goal(self.pose, self._goal).astype(np.float32)
+        # Frame noise seeds come from their own generator, seeded from the episode's stream, so that actuation
+        # noise (self.np_random) replays the same trajectory with sensors on or off.
+        self._frame_rng = np.random.default_rng(int(self.np_random.integers(0, 2**63)))
         self._d0 = self.distance_to_goal()
         self._prev_distance = self._d0
         self._steps = 0
@@ -190,7 +197,7 @@ class PointNavEnv(gym.Env):
     def _observe(self) -> dict[str, np.ndarray]:
         cam = self.config.camera
         if self.sensors:
-            seed = int(self.np_random.integers(0, 2**32))
+            seed = int(self._frame_rng.integers(0, 2**32))
             rgb, depth = self._renderer.render(self.pose, seed)
             depth = depth[:, :, None]
         else:

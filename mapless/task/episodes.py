@@ -74,6 +74,8 @@ def generate_scene_episodes(
 ) -> list[Episode]:
     """``count`` episodes in one scene by Habitat's generator rules (raises EpisodeError if the scene cannot
     give them within a generous number of tries)."""
+    if count < 1:
+        raise EpisodeError(f"{scene.scene_id}: asked for {count} episodes; need at least 1")
     grid = scene.navgrid
     good = [i for i in range(1, len(grid.island_radius)) if grid.island_radius[i] >= island_radius_min_m]
     if not good:
@@ -118,6 +120,8 @@ def generate_split_episodes(
 ) -> list[Episode]:
     """``count`` episodes over the procedural scenes of ``split``, ``episodes_per_scene`` per house in seed
     order; deterministic in (split, count, config, family, seed)."""
+    if count < 1:
+        raise EpisodeError(f"asked for {count} episodes; need at least 1")
     per = config.episodes.episodes_per_scene
     n_scenes = math.ceil(count / per)
     episodes: list[Episode] = []
@@ -196,15 +200,21 @@ def _parse_episode(e: Any, path: Path, index: int) -> Episode:
     if math.sqrt(sum(v * v for v in rotation)) < 1e-6:
         raise EpisodeError(f"{where}: 'start_rotation' is a zero quaternion")
     info = e.get("info") or {}
-    geo = info.get("geodesic_distance", float("nan")) if isinstance(info, dict) else float("nan")
+    geo = info.get("geodesic_distance") if isinstance(info, dict) else None
+    radius = goals[0].get("radius")
+    try:
+        geo = float("nan") if geo is None else float(geo)
+        radius = 0.2 if radius is None else float(radius)
+    except (TypeError, ValueError) as err:
+        raise EpisodeError(f"{where}: 'info.geodesic_distance' and 'goals[0].radius' must be numbers") from err
     return Episode(
         episode_id=str(e["episode_id"]),
         scene_id=str(e["scene_id"]),
         start_position=_vector(e["start_position"], 3, "start_position", where),
         start_rotation=rotation,
         goal_position=_vector(goals[0]["position"], 3, "goals[0].position", where),
-        geodesic_distance=float(geo) if geo is not None else float("nan"),
-        goal_radius=float(goals[0].get("radius") or 0.2),
+        geodesic_distance=geo,
+        goal_radius=radius,
     )
 
 

@@ -1,0 +1,272 @@
+"""CLI smoke tests on TINY through ``mapless.cli.main``: every subcommand runs and writes what it says, and bad
+input ends with exit status 2 and one ``mapless: error:`` line naming the file, leaving earlier outputs intact."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+
+import pytest
+import trimesh
+
+from mapless.cli import main
+from mapless.eval.runner import METRICS
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+EPISODE_KEYS = {"success", "spl", "soft_spl", "distance_to_goal", "geodesic_distance", "path_length", "steps",
+                "collisions"}
+
+
+def strict_json(text: str):
+    """Parse JSON, rejecting the NaN / Infinity extensions Python would otherwise accept."""
+    def reject(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=reject)
+
+
+def assert_one_error_line(capsys, *names: str) -> str:
+    """stderr holds exactly one line, 'mapless: error: ...' naming every string in ``names``; returns it."""
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    line = lines[0]
+    assert line.startswith("mapless: error:"), line
+    assert "Traceback" not in err
+    for name in names:
+        assert name in line, (name, line)
+    return line
+
+
+def write_vertical_quad(path: Path) -> Path:
+    """A single 2 m x 2 m wall (the x-y plane, y up): triangles, but nothing to walk on."""
+    quad = trimesh.Trimesh(vertices=[[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], faces=[[0, 1, 2], [0, 2, 3]],
+                           process=False)
+    quad.export(str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def episodes_file(tmp_path_factory) -> Path:
+    """Three generated TINY test-split episodes, written by ``episodes generate``."""
+    path = tmp_path_factory.mktemp("eps") / "e.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--count", "3", "--out", str(path)]) == 0
+    return path
+
+
+# -------------------------------------------------------------------------------------------- smoke tests
+def test_eval_planner_writes_result_json_and_figures(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes", "2", "--json", str(out)]) == 0
+    result = strict_json(out.read_text())
+    assert not list(tmp_path.glob("*.tmp"))
+    assert result["agent"] == "planner" and result["preset"] == "tiny" and result["num_episodes"] == 2
+    assert "seed" in result and "config" in result and "versions" in result
+    assert set(result["aggregate"]) == set(METRICS) == EPISODE_KEYS
+    for name, agg in result["aggregate"].items():
+        assert {"mean", "ci95_low", "ci95_high", "n"} <= set(agg), name
+        assert agg["n"] == 2 and agg["ci95_low"] <= agg["mean"] <= agg["ci95_high"]
+    assert len(result["episodes"]) == 2
+    for ep in result["episodes"]:
+        assert EPISODE_KEYS <= set(ep)
+        assert ep["success"] == 1.0  # the planner on TINY (see test_oracles)
+    assert result["figures"]
+    for fig in result["figures"]:
+        assert Path(fig).read_bytes()[:8] == PNG_MAGIC
+    assert any(Path(f).name == "success_vs_distance.png" for f in result["figures"])
+    assert "planner on 2 episodes" in capsys.readouterr().err  # the human summary goes to stderr
+
+
+def test_eval_json_to_stdout_is_one_object(capsys):
+    assert main(["eval", "--agent", "oracle", "--preset", "tiny", "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    result = strict_json(out)  # one object and nothing else on stdout
+    assert result["agent"] == "oracle" and result["num_episodes"] == 1
+    assert EPISODE_KEYS <= set(result["episodes"][0])
+
+
+def test_scenes_show_writes_a_png_and_prints_json(tmp_path, capsys):
+    out = tmp_path / "s.png"
+    assert main(["scenes", "show", "procedural/apartment/1100000", "--preset", "tiny", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    info = strict_json(capsys.readouterr().out)
+    assert info["scene"] == "procedural/apartment/1100000"
+    assert info["triangles"] > 0 and info["navigable_m2"] > 1.0 and info["islands"] >= 1
+
+
+def test_scenes_generate_then_show_the_exported_mesh(tmp_path, capsys):
+    out_dir = tmp_path / "scenes"
+    out_dir.mkdir()
+    assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(out_dir)]) == 0
+    written = strict_json(capsys.readouterr().out)["scenes"]
+    assert len(written) == 1 and Path(written[0]).is_file()
+    png = tmp_path / "mesh.png"
+    assert main(["scenes", "show", written[0], "--preset", "tiny", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == PNG_MAGIC
+    assert strict_json(capsys.readouterr().out)["navigable_m2"] > 1.0
+
+
+def test_scenes_generate_creates_its_output_folder(tmp_path, capsys):
+    out_dir = tmp_path / "new" / "scenes"
+    assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(out_dir)]) == 0
+    assert len(list(out_dir.glob("*.glb"))) == 1
+
+
+def test_episodes_generate_then_eval_on_the_file(episodes_file, tmp_path, capsys):
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        ids = [e["episode_id"] for e in json.load(f)["episodes"]]
+    assert len(ids) == 3
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),
+                 "--json", str(out)]) == 0
+    result = strict_json(out.read_text())
+    assert result["num_episodes"] == 3
+    assert [e["episode_id"] for e in result["episodes"]] == ids
+    assert result["episodes_source"] == str(episodes_file)
+
+
+def test_episodes_generate_prints_a_summary(tmp_path, capsys):
+    out = tmp_path / "sub" / "e.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--count", "3", "--out", str(out)]) == 0
+    info = strict_json(capsys.readouterr().out)
+    assert info["episodes"] == 3 and info["file"] == str(out)
+    assert 1.0 <= info["geodesic_min_m"] <= info["geodesic_mean_m"] <= info["geodesic_max_m"] <= 30.0
+
+
+def test_episodes_generate_on_a_mesh_scene_then_eval(tmp_path, capsys):
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(scenes)]) == 0
+    glb = strict_json(capsys.readouterr().out)["scenes"][0]
+    eps = tmp_path / "mesh.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", glb, "--count", "2", "--out", str(eps)]) == 0
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(eps),
+                 "--json", str(out)]) == 0
+    result = strict_json(out.read_text())
+    assert [e["scene_id"] for e in result["episodes"]] == [glb, glb]
+    assert all(e["success"] == 1.0 for e in result["episodes"])
+
+
+def test_demo_writes_result_and_figures(tmp_path, capsys):
+    assert main(["demo", "--preset", "tiny", "--episodes", "1", "--out", str(tmp_path / "demo")]) == 0
+    result = strict_json((tmp_path / "demo" / "result.json").read_text())
+    assert result["num_episodes"] == 1 and result["agent"] == "planner" and result["preset"] == "tiny"
+    assert EPISODE_KEYS <= set(result["episodes"][0])
+    assert result["figures"] and all(Path(f).read_bytes()[:8] == PNG_MAGIC for f in result["figures"])
+    assert all(Path(f).parent == tmp_path / "demo" / "figures" for f in result["figures"])
+
+
+# -------------------------------------------------------------------------------------------- bad input
+def test_missing_mesh_is_one_error_line(tmp_path, capsys):
+    path = tmp_path / "missing.glb"
+    assert main(["scenes", "show", str(path), "--preset", "tiny", "--out", str(tmp_path / "s.png")]) == 2
+    assert_one_error_line(capsys, str(path))
+    assert not (tmp_path / "s.png").exists()
+
+
+def test_garbage_glb_is_one_error_line(tmp_path, capsys):
+    path = tmp_path / "garbage.glb"
+    path.write_bytes(bytes(range(256)) * 4)
+    assert main(["scenes", "show", str(path), "--preset", "tiny", "--out", str(tmp_path / "s.png")]) == 2
+    assert_one_error_line(capsys, str(path))
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj"])
+def test_mesh_without_walkable_floor_is_one_error_line(tmp_path, capsys, suffix):
+    path = write_vertical_quad(tmp_path / f"wall{suffix}")
+    assert main(["scenes", "show", str(path), "--preset", "tiny", "--out", str(tmp_path / "s.png")]) == 2
+    line = assert_one_error_line(capsys, str(path))
+    assert "floor" in line
+
+
+def test_episodes_generate_on_a_floorless_mesh_keeps_the_existing_file(tmp_path, episodes_file, capsys):
+    wall = write_vertical_quad(tmp_path / "wall.ply")
+    out = tmp_path / "e.json.gz"
+    out.write_bytes(episodes_file.read_bytes())
+    before = out.read_bytes()
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", str(wall), "--count", "2",
+                 "--out", str(out)]) == 2
+    assert_one_error_line(capsys, str(wall))
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize("kind", ["not-gzip", "not-json", "no-episodes", "no-goals", "short-vector"])
+def test_malformed_episodes_file_is_one_error_line(tmp_path, episodes_file, capsys, kind):
+    path = tmp_path / "bad.json.gz"
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        good = json.load(f)["episodes"][0]
+    if kind == "not-gzip":
+        path.write_text('{"episodes": []}')
+    elif kind == "not-json":
+        path.write_bytes(gzip.compress(b"{episodes: oops"))
+    elif kind == "no-episodes":
+        path.write_bytes(gzip.compress(json.dumps({"data": [good]}).encode()))
+    elif kind == "no-goals":
+        path.write_bytes(gzip.compress(json.dumps({"episodes": [{k: v for k, v in good.items() if k != "goals"}]})
+                                       .encode()))
+    else:
+        path.write_bytes(gzip.compress(json.dumps({"episodes": [{**good, "start_position": [1.0, 2.0]}]}).encode()))
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(path),
+                 "--json", str(out)]) == 2
+    assert_one_error_line(capsys, str(path))
+    assert not out.exists()
+
+
+def test_unknown_preset_is_one_error_line(capsys):
+    assert main(["eval", "--agent", "planner", "--preset", "huge", "--episodes", "1"]) == 2
+    line = assert_one_error_line(capsys, "'huge'")
+    assert "tiny" in line  # names the known presets
+
+
+def test_episodes_generate_with_zero_count_is_one_error_line(tmp_path, capsys):
+    out = tmp_path / "e.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--count", "0", "--out", str(out)]) == 2
+    assert_one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_eval_with_a_negative_episode_count_is_rejected(episodes_file, capsys):
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),
+                 "--episodes", "-1"]) == 2
+
+
+# ---------------------------------------------------------------------------------- nothing written is lost
+def _file_with_missing_second_scene(episodes_file: Path, path: Path) -> Path:
+    """Episode 0 of ``episodes_file`` followed by one whose scene file does not exist: eval fails mid-run."""
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        eps = json.load(f)["episodes"]
+    ghost = {**eps[1], "episode_id": "ghost", "scene_id": "scenes/ghost.glb"}
+    path.write_bytes(gzip.compress(json.dumps({"episodes": [eps[0], ghost]}).encode()))
+    return path
+
+
+def test_failed_eval_leaves_an_existing_result_json_untouched(tmp_path, episodes_file, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),
+                 "--json", str(out)]) == 0
+    before = out.read_bytes()
+    capsys.readouterr()
+    bad = _file_with_missing_second_scene(episodes_file, tmp_path / "mid.json.gz")
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(bad),
+                 "--json", str(out), "--seed", "5"]) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]  # after the progress bar of the episode that did run
+    assert last.startswith("mapless: error:") and "ghost.glb" in last and "Traceback" not in err
+    assert out.read_bytes() == before
+    assert not list(tmp_path.glob("*.tmp"))
+    assert strict_json(out.read_text())["num_episodes"] == 3
+
+
+def test_failed_eval_leaves_the_previous_figures_untouched(tmp_path, episodes_file, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),
+                 "--json", str(out)]) == 0
+    figures = {Path(f): Path(f).read_bytes() for f in strict_json(out.read_text())["figures"]}
+    bad = _file_with_missing_second_scene(episodes_file, tmp_path / "mid.json.gz")
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(bad),
+                 "--json", str(out), "--seed", "5"]) == 2
+    for path, data in figures.items():
+        assert path.read_bytes() == data, path.name

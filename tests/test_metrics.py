@@ -1,0 +1,108 @@
+"""PointNav measures against hand-computed values (HABITAT_FACTS section 4) and the 95 % intervals of
+``mean_ci95`` against the normal-approximation and Wilson formulas worked out by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mapless.task.metrics import mean_ci95, soft_spl, spl, success
+
+Z95 = 1.959963984540054
+
+
+# ----------------------------------------------------------------------------------------------- success
+@pytest.mark.parametrize(
+    ("stop_called", "distance", "expected"),
+    [
+        (True, 0.0, 1.0),
+        (True, 0.35, 1.0),
+        (True, 0.36, 0.0),  # strictly below the success distance (HL: distance_to_goal < SUCCESS_DISTANCE)
+        (True, 0.5, 0.0),
+        (False, 0.0, 0.0),  # no STOP, no success, however close
+        (False, 0.1, 0.0),
+    ],
+)
+def test_success_needs_stop_strictly_within_the_success_distance(stop_called, distance, expected):
+    assert success(stop_called, distance, 0.36) == expected
+
+
+# --------------------------------------------------------------------------------------------------- SPL
+def test_spl_of_a_success_with_a_longer_path_is_d0_over_p():
+    assert spl(1.0, 5.0, 8.0) == pytest.approx(0.625)  # 5 / max(5, 8)
+
+
+def test_spl_is_one_for_a_path_no_longer_than_d0():
+    # The path can be shorter than d0 (d0 is a geodesic to the goal, success only needs < 0.36 m): max(d0, p) = d0.
+    assert spl(1.0, 5.0, 5.0) == pytest.approx(1.0)
+    assert spl(1.0, 5.0, 4.8) == pytest.approx(1.0)
+
+
+def test_spl_of_a_failure_is_zero():
+    assert spl(0.0, 5.0, 8.0) == 0.0
+    assert spl(0.0, 5.0, 5.0) == 0.0
+
+
+# ---------------------------------------------------------------------------------------------- SoftSPL
+def test_soft_spl_against_hand_computation():
+    # d0 = 5, p = 8, d_T = 1: progress 1 - 1/5 = 0.8, efficiency 5/8.
+    assert soft_spl(1.0, 5.0, 8.0) == pytest.approx(0.8 * 5.0 / 8.0)
+    # At the goal with a path shorter than d0: progress 1, efficiency 1.
+    assert soft_spl(0.0, 5.0, 4.0) == pytest.approx(1.0)
+    # Halfway, path of 2.5 (< d0): 0.5 * 5 / 5.
+    assert soft_spl(2.5, 5.0, 2.5) == pytest.approx(0.5)
+
+
+def test_soft_spl_needs_no_stop_and_is_clamped_at_zero_when_farther_than_the_start():
+    # Ended 7 m away after starting 5 m away: max(0, 1 - 7/5) = 0.
+    assert soft_spl(7.0, 5.0, 12.0) == 0.0
+    # SoftSPL does not take a success argument: the same final distance gives the same value with or without STOP.
+    assert soft_spl(0.3, 5.0, 6.0) == pytest.approx((1 - 0.3 / 5) * 5 / 6)
+
+
+# ------------------------------------------------------------------------------------------- mean_ci95
+def test_mean_ci95_normal_approximation_for_continuous_values():
+    values = [1.0, 2.0, 3.0, 4.0]
+    # mean 2.5; sample sd (ddof 1) = sqrt(((1.5^2 + 0.5^2) * 2) / 3) = sqrt(5/3); half = 1.96 sd / sqrt(4).
+    sd = math.sqrt(5.0 / 3.0)
+    half = Z95 * sd / 2.0
+    out = mean_ci95(values)
+    assert out["n"] == 4
+    assert out["mean"] == pytest.approx(2.5)
+    assert out["ci95_low"] == pytest.approx(2.5 - half)
+    assert out["ci95_high"] == pytest.approx(2.5 + half)
+    assert out["ci95_low"] == pytest.approx(1.2349, abs=1e-4)  # 2.5 - 1.96 * 1.29099 / 2
+
+
+def test_mean_ci95_wilson_interval_for_success_rates():
+    # 7 successes out of 10: the textbook Wilson 95 % interval is [0.3968, 0.8922].
+    values = [1.0] * 7 + [0.0] * 3
+    n, p = 10, 0.7
+    denom = 1 + Z95**2 / n
+    centre = (p + Z95**2 / (2 * n)) / denom
+    half = Z95 * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / denom
+    out = mean_ci95(values)
+    assert out["n"] == 10
+    assert out["mean"] == pytest.approx(0.7)
+    assert out["ci95_low"] == pytest.approx(centre - half)
+    assert out["ci95_high"] == pytest.approx(centre + half)
+    assert (out["ci95_low"], out["ci95_high"]) == pytest.approx((0.3968, 0.8922), abs=1e-4)
+
+
+def test_mean_ci95_wilson_interval_stays_inside_zero_one_at_the_extremes():
+    # All successes: the normal approximation would give a zero-width interval at 1; Wilson gives
+    # [n / (n + z^2), 1] = [10 / 13.8415, 1].
+    out = mean_ci95([1.0] * 10)
+    assert out["mean"] == 1.0
+    assert out["ci95_high"] == pytest.approx(1.0)
+    assert out["ci95_low"] == pytest.approx(10 / (10 + Z95**2))
+    out = mean_ci95([0.0] * 10)
+    assert out["ci95_low"] == pytest.approx(0.0, abs=1e-12)
+    assert out["ci95_high"] == pytest.approx(Z95**2 / (10 + Z95**2))
+
+
+def test_mean_ci95_of_nothing_is_nan_with_n_zero():
+    out = mean_ci95([])
+    assert out["n"] == 0
+    assert math.isnan(out["mean"]) and math.isnan(out["ci95_low"]) and math.isnan(out["ci95_high"])
