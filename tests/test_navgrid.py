@@ -76,7 +76,8 @@ def _taut_path(s, g, obstacle, valid) -> float:
     order = list(ConvexHull(pts).vertices)
     assert 0 in order and 1 in order, "s and g must lie outside the obstacle's hull"
     i, j, n = order.index(0), order.index(1), len(order)
-    chains = [[order[(i + k) % n] for k in range((j - i) % n + 1)], [order[(j + k) % n] for k in range((i - j) % n + 1)]]
+    chains = [[order[(i + k) % n] for k in range((j - i) % n + 1)],
+              [order[(j + k) % n] for k in range((i - j) % n + 1)]]
     ok = [c for c in chains if valid(pts[c])]
     assert len(ok) == 1
     c = ok[0]
@@ -97,7 +98,8 @@ def _l_corridor_parts():
     return [
         _floor(o, o, 4 + o, 1 + o), _floor(3 + o, 1 + o, 4 + o, 4 + o),
         _wall(-t + o, -t + o, o, 1 + t + o), _wall(o, -t + o, 4 + t + o, o), _wall(4 + o, o, 4 + t + o, 4 + t + o),
-        _wall(o, 1 + o, 3 + o, 1 + t + o), _wall(3 - t + o, 1 + t + o, 3 + o, 4 + t + o), _wall(3 + o, 4 + o, 4 + o, 4 + t + o),
+        _wall(o, 1 + o, 3 + o, 1 + t + o), _wall(3 - t + o, 1 + t + o, 3 + o, 4 + t + o),
+        _wall(3 + o, 4 + o, 4 + o, 4 + t + o),
     ]
 
 
@@ -156,29 +158,15 @@ def _short_visible_pairs(grid, n, seed):
     return out
 
 
-def test_short_visible_geodesic_is_close_to_euclidean(room):
-    """Regression guard near the goal (Success is decided at 0.36 m): |geodesic - euclidean| < 2 cm and never
-    shorter by more than 1 cm. See the xfail below for the accuracy the docstring promises."""
-    for start, goal, dist in _short_visible_pairs(room, 120, 11):
-        err = room.geodesic_distance(start, goal) - dist
-        assert -0.01 < err < 0.02, (start, goal, dist, err)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: near the goal the FMM geodesic exceeds the straight-line distance of visible pairs by up to 1.4 cm "
-    "(about 4.5 % at 0.3 m), against navgrid's 'within 1 % of the Euclidean distance in open space'; it shifts "
-    "Success decisions at the 0.36 m threshold (Habitat's path is exact when the goal is visible). Fix idea: "
-    "return the Euclidean distance when the straight segment stays navigable (_first_exit >= 1)."))
 def test_short_visible_geodesic_within_one_percent(room):
+    """Near the goal, where Success is decided at 0.36 m, the geodesic of a visible pair is its straight-line
+    distance within 1 % + 1 mm (Habitat's string-pulled path is exact there)."""
     for start, goal, dist in _short_visible_pairs(room, 120, 11):
         assert abs(room.geodesic_distance(start, goal) - dist) <= 0.01 * dist + 0.001, (start, goal, dist)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: NavGrid.distance_at interpolates the goal's distance cone |p - goal| bilinearly between cell centres, "
-    "so geodesic_distance(p, p) is 2-3.5 cm instead of 0 (HS returns 0 for equal snapped ends); the exact "
-    "Euclidean values are known inside the 3-cell seed disc and could be returned there."))
 def test_geodesic_from_a_point_to_itself_is_zero(room):
+    """HS returns 0 for equal snapped ends; a bilinear read of the distance cone alone would give 2-3.5 cm."""
     rng = np.random.default_rng(12)
     for _ in range(10):
         a = room.sample_navigable(rng)
@@ -255,9 +243,10 @@ def test_corner_and_door_paths_never_cut_through_walls(l_corridor, door_room):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "BUG: fast marching overestimates geodesics around an obstacle corner by ~5-7 cm per corner (about one "
-    "cell), i.e. 1.3-3.1 % on 2-5 m paths around one eroded corner or door jamb; the exact any-angle path "
-    "through the same navigable cells is ~4.6 cm shorter than the FMM value. Halving cell_m cuts it to ~1.7 cm."))
+    "BUG: fast marching overestimates geodesics that bend around obstacle corners, ~2-4.5 cm per corner: "
+    "+1.8-3.4 cm (0.6-1.7 %) around the L corridor's corner and +4.1-9.0 cm (1.4-3.1 %) through the doorway "
+    "(two jamb corners) on 1.7-5.2 m paths. Not the erosion: an exact any-angle path through the same navigable "
+    "cells is shorter than the FMM value by about the same amount. Halving cell_m cut it 7 -> 1.7 cm."))
 def test_corner_and_door_geodesic_within_two_percent_of_analytic(l_corridor, door_room):
     worst = 0.0
     for grid, pairs, ref in ((l_corridor, _l_pairs(l_corridor, 25, 2), _l_reference),
@@ -402,8 +391,11 @@ def _point_segment_dist(p, a, b):
 
 
 def _edge_sides(p, tri):
-    return [(tri[(k + 1) % 3][0] - tri[k][0]) * (p[1] - tri[k][1]) - (tri[(k + 1) % 3][1] - tri[k][1]) * (p[0] - tri[k][0])
-            for k in range(3)]
+    out = []
+    for k in range(3):
+        a, b = tri[k], tri[(k + 1) % 3]
+        out.append((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]))
+    return out
 
 
 def _inside(p, tri):
@@ -525,10 +517,10 @@ def test_rasterizer_marks_edge_on_walls_conservatively():
 # ------------------------------------------------------------------------------------------------ errors
 def test_build_navgrid_errors_name_the_source():
     walls = with_textures([_wall(0, 0, 0.1, 3.0)], NO_TEXTURES)
-    walls_only = SceneMesh(
-        vertices=walls.vertices, faces=walls.faces[np.abs(np.cross(
-            walls.triangles[:, 1] - walls.triangles[:, 0], walls.triangles[:, 2] - walls.triangles[:, 0])[:, 1]) < 1e-9],
-        uvs=walls.uvs, colors=walls.colors, layers=walls.layers, textures=walls.textures)
+    tri = walls.triangles
+    vertical = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 1]) < 1e-9  # drop the top face
+    walls_only = SceneMesh(vertices=walls.vertices, faces=walls.faces[vertical], uvs=walls.uvs, colors=walls.colors,
+                           layers=walls.layers, textures=walls.textures)
     with pytest.raises(NavGridError, match="scenes/walls.glb"):
         build_navgrid(walls_only, AGENT, CFG, source="scenes/walls.glb")
     empty = SceneMesh(vertices=np.zeros((0, 3), np.float32), faces=np.zeros((0, 3), np.uint32),

@@ -22,7 +22,7 @@ from scipy import stats
 from scipy.special import ndtr
 
 from mapless.config import CPU, SensorNoiseConfig
-from mapless.geometry import forward_vector, pitch_rotation, pixel_rays, yaw_rotation
+from mapless.geometry import pitch_rotation, pixel_rays, yaw_rotation
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.shapes import Material, box, quad, shade, with_textures
 from mapless.scenes.textures import make_texture_array
@@ -237,7 +237,8 @@ class _Frames:
         for _ in range(SEEDS):
             ref_rgb.append(sample_gaussian_rgb_noise(self.rgb0, noise.rgb_intensity, rng))
             noisy = sample_redwood_noise(self.depth0, flat, stride, noise.redwood_multiplier, rng)
-            ref_depth.append(clip_and_normalize_depth(noisy, cam.min_depth_m, cam.max_depth_m, cam.normalize_depth)[..., 0])
+            obs = clip_and_normalize_depth(noisy, cam.min_depth_m, cam.max_depth_m, cam.normalize_depth)
+            ref_depth.append(obs[..., 0])
         self.ref_rgb = np.stack(ref_rgb)
         self.ref_depth = self._metric(np.stack(ref_depth))
         # The noise-free Redwood output at each pixel (no jitter, no disparity noise): the value a frame shows
@@ -251,18 +252,23 @@ class _Frames:
     def _metric(self, obs):
         """Normalized observation -> metres, invalid (0) -> 0."""
         c = self.cam
-        return np.where(obs > 0, obs.astype(np.float64) * (c.max_depth_m - c.min_depth_m) + c.min_depth_m, 0.0)
+        metres = obs.astype(np.float64) * (c.max_depth_m - c.min_depth_m) + c.min_depth_m
+        return np.where(obs > 0, metres, 0.0).astype(np.float32)
 
 
-_CACHE: dict[tuple[str, str], _Frames] = {}
+@pytest.fixture(scope="module")
+def frames():
+    """frames(scene, layout) -> _Frames, rendered once per module."""
+    cache: dict[tuple[str, str], _Frames] = {}
 
+    def get(scene: str, layout: str) -> _Frames:
+        if (scene, layout) not in cache:
+            mesh, pose, pitch = _noise_scenes()[scene]
+            cache[scene, layout] = _Frames(mesh, pose, pitch, layout)
+        return cache[scene, layout]
 
-def _frames(scene: str, layout: str) -> _Frames:
-    key = (scene, layout)
-    if key not in _CACHE:
-        mesh, pose, pitch = _noise_scenes()[scene]
-        _CACHE[key] = _Frames(mesh, pose, pitch, layout)
-    return _CACHE[key]
+    yield get
+    cache.clear()
 
 
 def _mean_sd_se(x: np.ndarray) -> tuple[float, float, float, float]:
@@ -334,7 +340,8 @@ def test_noise_is_a_function_of_the_seed():
 
 
 def test_noise_disabled_render_is_clipped_clean_render():
-    for cam in (replace(CPU.camera, width=65, height=37), replace(CPU.camera, width=65, height=37, normalize_depth=False)):
+    small = replace(CPU.camera, width=65, height=37)
+    for cam in (small, replace(small, normalize_depth=False)):
         r = Renderer(cam, NOISELESS)
         r.set_scene(_textured_room())
         for pose in (_pose(0.4, 0.0, 0.5, 0.15), _pose(-2.5, 0.0, -11.2, 0.3), _pose(0.0, 0.0, -5.0, 2.0)):
@@ -379,8 +386,8 @@ def _exact_rgb_pmf(c: float, sigma: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("scene", ["room", "wall2m", "floor"])
-def test_rgb_noise_matches_reference_and_exact_moments(scene):
-    f = _frames(scene, "v0.1.7")
+def test_rgb_noise_matches_reference_and_exact_moments(scene, frames):
+    f = frames(scene, "v0.1.7")
     for ch in range(3):
         got = f.rgb[..., ch].astype(np.float64) - f.rgb0[..., ch]
         ref = f.ref_rgb[..., ch].astype(np.float64) - f.rgb0[..., ch]
@@ -391,10 +398,10 @@ def test_rgb_noise_matches_reference_and_exact_moments(scene):
         assert abs(s - math.sqrt(var)) <= Z * ses, (ch, s, math.sqrt(var), ses)
 
 
-def test_rgb_noise_distribution_is_exact_on_a_flat_colour():
+def test_rgb_noise_distribution_is_exact_on_a_flat_colour(frames):
     """The wall has one colour: the histogram of each channel over all pixels and frames fits the exact pmf
     (chi-square, bins with expected count >= 20 pooled; p > 1e-4)."""
-    f = _frames("wall2m", "v0.1.7")
+    f = frames("wall2m", "v0.1.7")
     for ch in range(3):
         values = np.unique(f.rgb0[..., ch])
         assert len(values) == 1
@@ -409,8 +416,8 @@ def test_rgb_noise_distribution_is_exact_on_a_flat_colour():
         assert p > 1e-4, (ch, c, chi2, len(obs), p)
 
 
-def test_rgb_noise_is_independent_across_channels_pixels_and_seeds():
-    f = _frames("wall2m", "v0.1.7")
+def test_rgb_noise_is_independent_across_channels_pixels_and_seeds(frames):
+    f = frames("wall2m", "v0.1.7")
     noise = f.rgb.astype(np.float64) - f.rgb0
     flat = noise.reshape(-1, 3)
     bound = Z / math.sqrt(len(flat))  # sd of a sample correlation of independent variables is 1/sqrt(n)
@@ -432,8 +439,8 @@ SCENES = ("room", "wall2m", "floor", "oblique")
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("scene", SCENES)
-def test_redwood_invalid_pixels_match_reference(scene, layout):
-    f = _frames(scene, layout)
+def test_redwood_invalid_pixels_match_reference(scene, layout, frames):
+    f = frames(scene, layout)
     inv, ref_inv = f.depth == 0, f.ref_depth == 0
     n = inv.size
     assert 0.02 < ref_inv.mean() < 0.6  # the table's invalid border cells are in view
@@ -449,10 +456,10 @@ _DEPTH_BINS_M = ((0.5, 1.5), (1.5, 2.5), (2.5, 4.0), (4.0, 7.0), (7.0, 10.0))
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("scene", SCENES)
-def test_redwood_depth_error_matches_reference(scene, layout):
+def test_redwood_depth_error_matches_reference(scene, layout, frames):
     """Mean and sd of the depth error (noisy - clean, valid pixels) in clean-depth bins, and the fraction of
     valid pixels in each bin."""
-    f = _frames(scene, layout)
+    f = frames(scene, layout)
     clean = np.broadcast_to(f.depth0[None], f.depth.shape).astype(np.float64)
     tested = 0
     for lo, hi in _DEPTH_BINS_M:
@@ -468,10 +475,10 @@ def test_redwood_depth_error_matches_reference(scene, layout):
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("scene", SCENES)
-def test_redwood_neighbour_value_frequencies_match_reference(scene, layout):
+def test_redwood_neighbour_value_frequencies_match_reference(scene, layout, frames):
     """How often a pixel's output equals the noise-free value of itself or of a neighbour (offset dy, dx): the
     joint effect of the jitter (which pixel is read), the 2 x 2 downsampling and the disparity noise."""
-    f = _frames(scene, layout)
+    f = frames(scene, layout)
     core = (slice(None), slice(3, -3), slice(3, -3))
     n = f.depth[core].size
     for dy in range(-2, 3):
@@ -483,11 +490,11 @@ def test_redwood_neighbour_value_frequencies_match_reference(scene, layout):
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("scene", SCENES)
-def test_redwood_per_pixel_medians_match_reference(scene, layout):
+def test_redwood_per_pixel_medians_match_reference(scene, layout, frames):
     """The per-pixel median over the frames (the table multiplier and the quantization level of each pixel)
     agrees with the reference on >= 90 % of the valid pixels and never differs by more than one disparity step
     (1/8 unit) -- a wrong table cell or bin would shift whole cells by one or more steps."""
-    f = _frames(scene, layout)
+    f = frames(scene, layout)
     med, ref_med = np.median(f.depth, axis=0), np.median(f.ref_depth, axis=0)
     both = (med > 0) & (ref_med > 0)
     assert both.mean() > 0.3
@@ -525,13 +532,13 @@ def _source_block_frequencies(f: _Frames, depth: np.ndarray, axis: int) -> dict[
 
 
 @pytest.mark.parametrize("scene, axis", [("floor", 1), ("oblique", 2)])
-def test_redwood_jitter_offsets_follow_their_distribution(scene, axis):
+def test_redwood_jitter_offsets_follow_their_distribution(scene, axis, frames):
     """The 2 x 2 block a pixel reads moves to the previous block (even positions, offset <= -1) or to the next
     one (odd positions, offset >= +1) with probability P(0.25 r <= -0.5) = Phi(-2) = 0.02275 each, and never the
     other way (|offset| >= 2 has probability Phi(-6)). The floor identifies row jitter (depth changes by >= 5
     quantization steps per block row), the oblique wall column jitter (~6 steps per block column). Checked for
     the shader against the exact value, and for the reference the same way."""
-    f = _frames(scene, "80x80x5")
+    f = frames(scene, "80x80x5")
     p_move = float(ndtr(-2.0))
     for name, depth in (("shader", f.depth), ("reference", f.ref_depth)):
         for parity, (moved, n, wrong) in _source_block_frequencies(f, depth, axis).items():

@@ -173,7 +173,19 @@ class NavGrid:
         """Geodesic distance between two world points, inf when not on one island."""
         if self.island_of(start) == 0 or self.island_of(start) != self.island_of(goal):
             return math.inf
-        return self.distance_at(self.distance_field(goal), start)
+        return self.distance_to(self.distance_field(goal), start, goal)
+
+    def distance_to(
+        self, field_: np.ndarray, point: np.ndarray, goal: np.ndarray, exact_within_m: float = 2.0
+    ) -> float:
+        """Geodesic distance from ``point`` to ``goal`` given the goal's distance field: the straight distance when
+        the goal is within ``exact_within_m`` and in a straight navigable line (the shortest path is then that
+        segment, as Habitat's string-pulled path is), else the field read at ``point``. Near the goal this
+        removes the fast-marching error (about 1 cm), which matters for the 0.36 m success threshold."""
+        value = self.distance_at(field_, point)
+        if value <= exact_within_m and self.line_of_sight(point, goal):
+            return math.hypot(float(point[0]) - float(goal[0]), float(point[2]) - float(goal[2]))
+        return value
 
     def distance_at(self, field_: np.ndarray, point: np.ndarray) -> float:
         """A distance field read at a world point: bilinear between the four surrounding cell centres when all

@@ -5,15 +5,18 @@ workers: a forked child of a process that made a context hangs; the vector env s
 
 1. scene pass: the whole ``SceneMesh`` in one draw call into an RGBA8 colour target and an R32F target holding
    linear z-depth in metres (0 where nothing was hit), exact to float precision (RENDERER_FACTS);
-2. sensor pass (observations only): a full-screen pass applying the challenge's sensor models per pixel on the
-   GPU: Gaussian RGB noise (HS GaussianNoiseModel) and Redwood depth noise (HS RedwoodDepthNoiseModel, with the
-   table layout of ``SensorNoiseConfig``), then the depth clip and normalization of habitat-lab. Randomness
-   is a counter-based hash (PCG3D) of (pixel, frame seed), so a frame is a pure function of (scene, pose,
-   seed). The three RGB normals and the disparity normal come from Box-Muller on 24-bit uniforms. The two
-   pixel jitters of the Redwood model only matter through ``int(j + 0.25 m r + 0.5)``, an integer offset
-   ``floor(0.25 m r + 0.5)`` clamped to the image, so they are drawn directly from that offset's exact discrete
-   distribution, P(offset <= k) = Phi((k + 0.5) / (0.25 m)), by comparing one uniform with its CDF (offsets
-   beyond +-4 px, probability Phi(-18 / m), are not represented). This halves the transcendental work. ``mapless.sim.sensor_noise`` holds the same models in numpy, the reference
+   For observations the same pass applies the Gaussian RGB noise (HS GaussianNoiseModel) per fragment;
+2. sensor pass (observations only): a full-screen pass applying Redwood depth noise (HS
+   RedwoodDepthNoiseModel, with the table layout of ``SensorNoiseConfig``) to the clean depth, then the depth
+   clip and normalization of habitat-lab.
+
+Randomness is a counter-based hash (lowbias32) of (pixel, frame seed, word index), so a frame is a pure function
+of (scene, pose, seed). The three RGB normals and the disparity normal come from Box-Muller on 24-bit uniforms.
+The two pixel jitters of the Redwood model only matter through ``int(j + 0.25 m r + 0.5)``, an integer offset
+``floor(0.25 m r + 0.5)`` clamped to the image, so they are drawn directly from that offset's exact discrete
+distribution, P(offset <= k) = Phi((k + 0.5) / (0.25 m)), by comparing a 16-bit uniform with its CDF (offsets
+beyond +-4 px, probability Phi(-18 / m), are not represented). On llvmpipe the hashing and transcendental
+functions cost as much as rasterizing the scene, hence these economies. ``mapless.sim.sensor_noise`` holds the same models in numpy, the reference
    these shaders are tested against.
 
 Images come back with row 0 at the top: RGB (H, W, 3) uint8, depth (H, W) float32 (metres for ``render_clean``,
@@ -59,20 +62,69 @@ void main() {
 }
 """
 
+_NOISE_GLSL = """
+// Counter-based randomness: every word is a fresh hash (lowbias32, two multiplies) of (pixel, frame seed, k).
+uint lowbias32(uint w) {
+    w ^= w >> 16u; w *= 0x7feb352du; w ^= w >> 15u; w *= 0x846ca68bu; w ^= w >> 16u;
+    return w;
+}
+
+uint random_word(uint key, uint k) {
+    return lowbias32(key ^ (k * 0x9e3779b9u));
+}
+
+vec2 box_muller(uint a, uint b) {
+    float u1 = (float(int(a >> 8u)) + 1.0) * (1.0 / 16777216.0);  // int first: signed conversion is native
+    float u2 = float(int(b >> 8u)) * (1.0 / 16777216.0);
+    float r = sqrt(-2.0 * log(u1));
+    return r * vec2(cos(6.283185307179586 * u2), sin(6.283185307179586 * u2));
+}
+"""
+
 _SCENE_FS = """
 #version 330
 uniform sampler2DArray u_tex;
+uniform float u_rgb_intensity;
+uniform uint u_seed;
+uniform int u_width;
 in vec2 v_uv;
 in vec3 v_color;
 flat in float v_layer;
 in float v_z;
 layout(location = 0) out vec4 out_color;
 layout(location = 1) out float out_depth;
+""" + _NOISE_GLSL + """
 void main() {
     vec3 c = v_color;
     if (v_layer >= 0.0) c *= texture(u_tex, vec3(v_uv, v_layer)).rgb;
+    if (u_rgb_intensity > 0.0) {
+        // GaussianNoiseModel: clip(rgb / 255 + intensity * N(0, 1), 0, 1) * 255, truncated to uint8. Computed per
+        // fragment from (pixel, seed) only, so the visible fragment's noise does not depend on draw order.
+        ivec2 px = ivec2(gl_FragCoord.xy);
+        uint key = lowbias32(uint(px.y * u_width + px.x) ^ lowbias32(u_seed));
+        vec2 n01 = box_muller(random_word(key, 1u), random_word(key, 2u));
+        vec2 n2 = box_muller(random_word(key, 3u), random_word(key, 4u));
+        c = floor(clamp(floor(c * 255.0 + 0.5) * (1.0 / 255.0) + u_rgb_intensity * vec3(n01, n2.x), 0.0, 1.0)
+                  * 255.0 + 1e-3) * (1.0 / 255.0);
+    }
     out_color = vec4(c, 1.0);
     out_depth = v_z;
+}
+"""
+
+_BACKGROUND_VS = """
+#version 330
+in vec2 in_xy;
+out vec2 v_uv;
+out vec3 v_color;
+flat out float v_layer;
+out float v_z;
+void main() {
+    v_uv = vec2(0.0);
+    v_color = vec3(0.0);
+    v_layer = -1.0;
+    v_z = 0.0;
+    gl_Position = vec4(in_xy, 1.0, 1.0);  // on the far plane: only pixels no geometry covered pass the depth test
 }
 """
 
@@ -84,84 +136,56 @@ void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
 
 _SENSOR_FS = """
 #version 430
-uniform sampler2D u_color;
 uniform sampler2D u_depth;
 layout(std430, binding = 0) readonly buffer RedwoodTable { float u_table[]; };
 uniform uint u_seed;
 uniform vec4 u_jitter_cdf_lo;
 uniform vec4 u_jitter_cdf_hi;
-uniform float u_rgb_intensity;
 uniform float u_redwood_mult;
 uniform int u_redwood_on;
 uniform int u_stride;
+uniform ivec2 u_size;
+uniform float u_col_scale;
+uniform float u_row_scale;
 uniform float u_min_depth;
 uniform float u_max_depth;
 uniform int u_normalize;
-layout(location = 0) out vec4 out_color;
-layout(location = 1) out float out_depth;
-
-uvec3 pcg3d(uvec3 v) {
-    v = v * 1664525u + 1013904223u;
-    v.x += v.y * v.z; v.y += v.z * v.x; v.z += v.x * v.y;
-    v ^= v >> 16u;
-    v.x += v.y * v.z; v.y += v.z * v.x; v.z += v.x * v.y;
-    return v;
+layout(location = 0) out float out_depth;
+""" + _NOISE_GLSL + """
+int jitter(uint bits16) {
+    // Offset floor(0.25 m r + 0.5), r ~ N(0, 1), from its exact CDF; the 16-bit uniform is centred in its bin
+    // so it never equals 0 or 1 (which would select the extreme offsets with probability 2^-16).
+    vec4 u = vec4((float(int(bits16)) + 0.5) * (1.0 / 65536.0));
+    return int(dot(step(u_jitter_cdf_lo, u) + step(u_jitter_cdf_hi, u), vec4(1.0))) - 4;
 }
 
-vec2 box_muller(uint a, uint b) {
-    float u1 = (float(a >> 8u) + 1.0) * (1.0 / 16777216.0);
-    float u2 = float(b >> 8u) * (1.0 / 16777216.0);
-    float r = sqrt(-2.0 * log(u1));
-    return r * vec2(cos(6.283185307179586 * u2), sin(6.283185307179586 * u2));
-}
-
-int jitter(uint h) {
-    float u = float(h >> 8u) * (1.0 / 16777216.0);
-    vec4 uu = vec4(u);
-    return int(dot(step(u_jitter_cdf_lo, uu) + step(u_jitter_cdf_hi, uu), vec4(1.0))) - 4;
-}
-
-uint mix32(uint w) {
-    w ^= w >> 16u; w *= 0x7feb352du; w ^= w >> 15u; w *= 0x846ca68bu; w ^= w >> 16u;
-    return w;
-}
-
-float table_at(int yb, int xb, int k) {
-    return u_table[yb * 400 + xb * u_stride + k];
-}
-
-float redwood(ivec2 size, ivec2 px, uint h, float r2) {
-    float m = u_redwood_mult;
-    int y = clamp(px.y + jitter(mix32(h)), 0, size.y - 1);
-    int x = clamp(px.x + jitter(mix32(h ^ 0x5bd1e995u)), 0, size.x - 1);
-    float d = texelFetch(u_depth, ivec2(x & ~1, y & ~1), 0).r;  // 2x2 downsample (integer ops: no SIMD division)
-    if (d >= 10.0) return 0.0;
-    int X = int(float(x) / float(size.x - 1) * 639.0 + 0.5);
-    int Y = int(float(y) / float(size.y - 1) * 479.0 + 0.5);
-    int xb = X >> 3;
-    int yb = (Y * 43691) >> 18;  // Y / 6, exact for 0 <= Y < 100000
-    int i2 = int((d + 1.0) / 2.0);
-    int i1 = i2 - 1;
-    float a = (d - (2.0 * float(i1) + 1.0)) / 2.0;
-    float f = (1.0 - a) * table_at(yb, xb, clamp(i1, 0, 4)) + a * table_at(yb, xb, min(i2, 4));
-    if (f < 1e-5) return 0.0;
-    float ud = d / f;
-    if (ud == 0.0) return 0.0;
-    float denom = roundEven((35.130 / ud + 0.027778 * m * r2) * 8.0);
-    if (denom <= 1e-5) return 0.0;
-    return 35.130 * 8.0 / denom;
+float redwood(ivec2 px, uint jitter_bits, float r2) {
+    int y = clamp(px.y + jitter(jitter_bits & 0xffffu), 0, u_size.y - 1);
+    int x = clamp(px.x + jitter(jitter_bits >> 16u), 0, u_size.x - 1);
+    float d = texelFetch(u_depth, ivec2(x & ~1, y & ~1), 0).r;  // 2x2 downsample
+    // Cell of the 640x480 model grid: X = int(x / (W - 1) * 639 + 0.5), xb = X / 8, yb = Y / 6; the scales are
+    // uniforms (exact: the products never come within 1/1278 of a rounding boundary for W, H <= 640).
+    int xb = int(float(x) * u_col_scale + 0.5) >> 3;
+    int yb = (int(float(y) * u_row_scale + 0.5) * 43691) >> 18;  // Y / 6, exact for 0 <= Y < 100000
+    int i2 = int((d + 1.0) * 0.5);
+    float a = (d - float(2 * i2 - 1)) * 0.5;
+    int cell = yb * 400 + xb * u_stride;
+    float f = (1.0 - a) * u_table[cell + max(i2 - 1, 0)] + a * u_table[cell + min(i2, 4)];
+    // denom = round((35.130 / ud + 0.027778 m r2) * 8) with ud = d / f.
+    float denom = roundEven(281.04 * f / d + 0.222224 * u_redwood_mult * r2);
+    bool valid = d < 10.0 && d > 0.0 && f >= 1e-5 && denom > 1e-5;
+    return valid ? 281.04 / denom : 0.0;
 }
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
-    ivec2 size = textureSize(u_depth, 0);
-    uvec3 h = pcg3d(uvec3(uint(px.x), uint(px.y), u_seed));
-    vec2 n01 = box_muller(h.x, h.y);
-    vec2 n23 = box_muller(h.z, mix32(h.x ^ h.y));
-    vec3 c = texelFetch(u_color, px, 0).rgb;
-    vec3 noisy = clamp(c + u_rgb_intensity * vec3(n01, n23.x), 0.0, 1.0);
-    out_color = vec4(floor(noisy * 255.0 + 1e-3) / 255.0, 1.0);
-    float d = u_redwood_on == 1 ? redwood(size, px, h.z ^ h.y, n23.y) : texelFetch(u_depth, px, 0).r;
+    float d;
+    if (u_redwood_on == 1) {
+        uint key = lowbias32(uint(px.y * u_size.x + px.x) ^ lowbias32(u_seed ^ 0x5bd1e995u));
+        d = redwood(px, random_word(key, 1u), box_muller(random_word(key, 2u), random_word(key, 3u)).x);
+    } else {
+        d = texelFetch(u_depth, px, 0).r;
+    }
     d = clamp(d, u_min_depth, u_max_depth);
     if (u_normalize == 1) d = (d - u_min_depth) / (u_max_depth - u_min_depth);
     out_depth = d;
@@ -219,6 +243,7 @@ class Renderer:
         ctx = self.ctx
         w, h = camera.width, camera.height
         self._scene_prog = ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_SCENE_FS)
+        self._background_prog = ctx.program(vertex_shader=_BACKGROUND_VS, fragment_shader=_SCENE_FS)
         self._sensor_prog = ctx.program(vertex_shader=_QUAD_VS, fragment_shader=_SENSOR_FS)
         self._color = ctx.texture((w, h), 4)
         self._depth = ctx.texture((w, h), 1, dtype="f4")
@@ -226,25 +251,34 @@ class Renderer:
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._zbuf = ctx.depth_renderbuffer((w, h))
         self._scene_fbo = ctx.framebuffer([self._color, self._depth], self._zbuf)
-        self._out_color = ctx.renderbuffer((w, h), 4)
         self._out_depth = ctx.renderbuffer((w, h), 1, dtype="f4")
-        self._sensor_fbo = ctx.framebuffer([self._out_color, self._out_depth])
+        self._sensor_fbo = ctx.framebuffer([self._out_depth])
         tri = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")
-        self._quad = ctx.vertex_array(self._sensor_prog, [(ctx.buffer(tri.tobytes()), "2f", "in_xy")])
+        self._tri = ctx.buffer(tri.tobytes())
+        self._quad = ctx.vertex_array(self._sensor_prog, [(self._tri, "2f", "in_xy")])
+        self._background = ctx.vertex_array(self._background_prog, [(self._tri, "2f", "in_xy")])
         table = flat_lookup_table(load_redwood_table(self.noise.redwood_table_path), self.noise.redwood_table_layout)
         self._table = ctx.buffer(np.ascontiguousarray(table, dtype="f4").tobytes())  # storage buffer: cheaper
         sp = self._sensor_prog                                                        # than a texture on llvmpipe
-        sp["u_color"].value, sp["u_depth"].value = 0, 1
+        sp["u_depth"].value = 1
         cdf = jitter_cdf(self.noise.redwood_multiplier)
         sp["u_jitter_cdf_lo"].value, sp["u_jitter_cdf_hi"].value = tuple(cdf[:4]), tuple(cdf[4:])
-        sp["u_rgb_intensity"].value = float(self.noise.rgb_intensity)
         sp["u_redwood_mult"].value = float(self.noise.redwood_multiplier)
         sp["u_redwood_on"].value = int(self.noise.redwood_enabled)
         sp["u_stride"].value = redwood_lookup_stride(self.noise.redwood_table_layout)
+        sp["u_size"].value = (w, h)
+        sp["u_col_scale"].value = 639.0 / (w - 1)
+        sp["u_row_scale"].value = 479.0 / (h - 1)
         sp["u_min_depth"].value = float(camera.min_depth_m)
         sp["u_max_depth"].value = float(camera.max_depth_m)
         sp["u_normalize"].value = int(camera.normalize_depth)
         self._u_seed = sp["u_seed"]
+        for prog in (self._scene_prog, self._background_prog):
+            prog["u_width"].value = w
+            prog["u_rgb_intensity"].value = float(self.noise.rgb_intensity)
+        self._u_scene_seed = self._scene_prog["u_seed"]
+        self._u_background_seed = self._background_prog["u_seed"]
+        self._u_rgb_intensity = self._scene_prog["u_rgb_intensity"]
         self._scene_prog["u_proj"].write(projection_matrix(camera).T.astype("f4").tobytes())
         self._u_view = self._scene_prog["u_view"]
         pitch = math.radians(camera.pitch_deg)
@@ -298,9 +332,15 @@ class Renderer:
             tx[0], tx[1], tx[2], 1.0,
         )
 
-    def _draw_scene(self, pose: np.ndarray) -> None:
+    def _draw_scene(self, pose: np.ndarray, seed: int | None) -> None:
+        """Scene pass; with a seed the RGB noise is applied (per fragment), without it the colour is clean."""
         if self._vao is None:
             raise RuntimeError("Renderer.set_scene must be called before rendering")
+        if seed is None:
+            self._u_rgb_intensity.value = 0.0
+        else:
+            self._u_rgb_intensity.value = float(self.noise.rgb_intensity)
+            self._u_scene_seed.value = seed & 0xFFFFFFFF
         self._u_view.write(self._view_bytes(pose))
         ctx = self.ctx
         self._scene_fbo.use()
@@ -308,10 +348,16 @@ class Renderer:
         self._scene_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._textures.use(0)
         self._vao.render(moderngl.TRIANGLES)
+        if seed is not None and self.noise.rgb_intensity > 0:
+            # Pixels that hit nothing get sensor noise too (HS adds it to the whole frame).
+            self._u_background_seed.value = seed
+            ctx.depth_func = "<="
+            self._background.render(moderngl.TRIANGLES)
+            ctx.depth_func = "<"
 
     def render_clean(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Noise-free RGB (H, W, 3) uint8 and metric z-depth (H, W) float32 (0 = no geometry) at agent ``pose``."""
-        self._draw_scene(pose)
+        self._draw_scene(pose, None)
         self._scene_fbo.read_into(self._rgb, components=3, attachment=0)
         self._scene_fbo.read_into(self._depth_out, components=1, attachment=1, dtype="f4")
         return self._rgb.copy(), self._depth_out.copy()
@@ -319,23 +365,24 @@ class Renderer:
     def render(self, pose: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """Observation RGB (H, W, 3) uint8 and depth (H, W) float32 with the sensor models applied (frame noise
         determined by ``seed``), clipped to the depth range and normalized if the camera says so."""
-        self._draw_scene(pose)
+        seed = int(seed) & 0xFFFFFFFF
+        self._draw_scene(pose, seed)
         self._sensor_fbo.use()
         self.ctx.disable(moderngl.DEPTH_TEST)
-        self._color.use(0)
         self._depth.use(1)
         self._table.bind_to_storage_buffer(0)
-        self._u_seed.value = int(seed) & 0xFFFFFFFF
+        self._u_seed.value = seed
         self._quad.render(moderngl.TRIANGLES)
-        self._sensor_fbo.read_into(self._rgb, components=3, attachment=0)
-        self._sensor_fbo.read_into(self._depth_out, components=1, attachment=1, dtype="f4")
+        self._scene_fbo.read_into(self._rgb, components=3, attachment=0)
+        self._sensor_fbo.read_into(self._depth_out, components=1, attachment=0, dtype="f4")
         return self._rgb.copy(), self._depth_out.copy()
 
     def release(self) -> None:
         """Free this renderer's GL objects (the context stays for the process)."""
         self._release_scene()
-        for obj in (self._scene_fbo, self._sensor_fbo, self._color, self._depth, self._zbuf, self._out_color,
-                    self._out_depth, self._table, self._quad, self._scene_prog, self._sensor_prog):
+        for obj in (self._scene_fbo, self._sensor_fbo, self._color, self._depth, self._zbuf, self._out_depth,
+                    self._table, self._quad, self._background, self._tri, self._scene_prog, self._background_prog,
+                    self._sensor_prog):
             obj.release()
 
 

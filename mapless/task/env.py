@@ -125,7 +125,7 @@ class PointNavEnv(gym.Env):
     def distance_to_goal(self, position: np.ndarray | None = None) -> float:
         """Geodesic distance from ``position`` (default: the agent) to the episode goal."""
         p = self.pose[:3] if position is None else position
-        return self.scene.navgrid.distance_at(self._field, p)
+        return self.scene.navgrid.distance_to(self._field, p, self._goal)
 
     # ------------------------------------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

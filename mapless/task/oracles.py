@@ -65,7 +65,7 @@ def best_primitive(env: PointNavEnv) -> tuple[float, int]:
         pose = env.pose.copy()
         pose[3] += k * turn
         end = grid.try_step(pose[:3], compose(pose, forward)[:3])
-        value = grid.distance_at(field, end)
+        value = grid.distance_to(field, end, env.goal_position)
         if value < best[0] - 1e-9:
             best = (value, k)
     value, k = best
