@@ -94,7 +94,7 @@ def test_worker_error_surfaces_and_cleans_up(shards):
     bad = [replace(shards[1][0], scene_id="missing/no_such_scene.glb")]
     venv = VectorPointNavEnv(CONFIG, [shards[0], bad], sensors=False, timeout_s=60)
     processes, shm_names = _resources(venv)
-    with pytest.raises(RuntimeError, match=r"worker 1: SceneError: .*no_such_scene\.glb: no such file"):
+    with pytest.raises(RuntimeError, match=r"worker 1: SceneError: .*no_such_scene\.glb: no such scene file"):
         venv.reset()
     assert venv.closed
     _assert_released(processes, shm_names)

@@ -8,15 +8,16 @@ For each preset, on one typical procedural test house (the one of median triangl
 * ``single_env_steps_per_s``: one in-process ``PointNavEnv`` with the preset's full actuation and sensor noise,
   random actions among MOVE_FORWARD / TURN_LEFT / TURN_RIGHT (no STOP); episodes that hit the step limit are reset
   inside the timed loop (the reset time counts, only steps are counted);
-* ``vector_env_steps_per_s``: a ``VectorPointNavEnv`` of ``n_envs`` workers (``ceil(steps / n_envs)`` batched
-  steps, so about ``steps`` env steps per run), all workers counted, returned observation copies included.
+* ``vector_env_steps_per_s``: a ``VectorPointNavEnv`` of ``n_envs`` worker processes hosting ``envs_per_worker``
+  envs each (``ceil(steps / total envs)`` batched steps, so about ``steps`` env steps per run), all envs counted,
+  returned observation copies included.
 
 Raw render and single env run in **one** spawned helper process under one ``LP_NUM_THREADS`` setting
 (``single_lp_num_threads``; None leaves it as inherited, and unset means Mesa's default of one rasterizer thread per
 core, the fair choice for a single process that may use every core); their runs alternate so machine drift hits
 both alike. The helper is a fresh process so that the setting holds even when the caller already made a GL
-context. The vector env has its own setting (``vector_lp_num_threads``, default 1 thread per worker: 2 workers on 2
-cores). Each figure is the median of ``repeats`` timed runs, all runs reported, after a short warm-up.
+context. The vector env has its own setting (``vector_lp_num_threads``, default 0: each worker rasterizes in its own
+thread, the processes give the parallelism). Each figure is the median of ``repeats`` timed runs, all runs reported, after a short warm-up.
 
 ``bench_sim`` is the single entry point (the CLI prints ``json.dumps`` of its result); progress goes to stderr.
 """
@@ -59,16 +60,18 @@ def bench_sim(
     repeats: int = 3,
     *,
     n_envs: int = 2,
+    envs_per_worker: int = 2,
     single_lp_num_threads: int | None = None,
-    vector_lp_num_threads: int | None = 1,
+    vector_lp_num_threads: int | None = 0,
     seed: int = 0,
 ) -> dict[str, Any]:
     """Benchmark each preset (module docstring) and return one JSON-serialisable dict: machine and version
     facts, arguments, and per preset the medians, all runs, the ratios env/raw and vector/single, resolution,
     triangle count, renderer string and the LP_NUM_THREADS of each measurement (a string, or None where it was
     unset: Mesa's default, one rasterizer thread per core). Raises ValueError on an unknown preset or a count < 1."""
-    if steps < 1 or repeats < 1 or n_envs < 1:
-        raise ValueError(f"steps={steps}, repeats={repeats}, n_envs={n_envs}: each must be >= 1")
+    if steps < 1 or repeats < 1 or n_envs < 1 or envs_per_worker < 1:
+        raise ValueError(f"steps={steps}, repeats={repeats}, n_envs={n_envs}, envs_per_worker={envs_per_worker}: "
+                         "each must be >= 1")
     configs = [get_preset(name) for name in preset_names]
     result: dict[str, Any] = {
         "mapless_version": __version__,
@@ -79,18 +82,20 @@ def bench_sim(
         "steps": steps,
         "repeats": repeats,
         "n_envs": n_envs,
+        "envs_per_worker": envs_per_worker,
         "seed": seed,
         "presets": {},
     }
     for config in configs:
         result["presets"][config.name] = _bench_preset(
-            config, steps, repeats, n_envs, single_lp_num_threads, vector_lp_num_threads, seed
+            config, steps, repeats, n_envs, envs_per_worker, single_lp_num_threads, vector_lp_num_threads, seed
         )
     return result
 
 
 def _bench_preset(
-    config: Config, steps: int, repeats: int, n_envs: int, single_lp: int | None, vector_lp: int | None, seed: int
+    config: Config, steps: int, repeats: int, n_envs: int, per_worker: int, single_lp: int | None,
+    vector_lp: int | None, seed: int,
 ) -> dict[str, Any]:
     cam = config.camera
     _log(f"[bench_sim] {config.name}: picking the benchmark house among {CANDIDATE_SCENES} test houses")
@@ -103,8 +108,8 @@ def _bench_preset(
     _log(f"[bench_sim] {config.name} {cam.width}x{cam.height}: raw render + single env ({repeats} x {steps})")
     with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
         single = pool.submit(_measure_single_process, config, episodes, steps, repeats, seed, single_lp).result()
-    _log(f"[bench_sim] {config.name}: {n_envs}-process vector env ({repeats} x {steps})")
-    vector_runs = _measure_vector(config, episodes, steps, repeats, n_envs, vector_lp, seed)
+    _log(f"[bench_sim] {config.name}: {n_envs}-process vector env, {per_worker} envs each ({repeats} x {steps})")
+    vector_runs = _measure_vector(config, episodes, steps, repeats, n_envs, per_worker, vector_lp, seed)
     raw = _summary(single["raw_render_fps"])
     env = _summary(single["single_env_steps_per_s"])
     vec = _summary(vector_runs)
@@ -118,7 +123,8 @@ def _bench_preset(
         "single_process_LP_NUM_THREADS": single["LP_NUM_THREADS"],
         "raw_render_fps": raw,
         "single_env_steps_per_s": env,
-        "vector_env_steps_per_s": {**vec, "n_envs": n_envs, "LP_NUM_THREADS": _lp_string(vector_lp)},
+        "vector_env_steps_per_s": {**vec, "n_processes": n_envs, "envs_per_worker": per_worker,
+                                   "LP_NUM_THREADS": _lp_string(vector_lp)},
         "ratio_env_to_raw": env["median"] / raw["median"],
         "ratio_vector_to_single": vec["median"] / env["median"],
         "config": config.to_dict(),
@@ -177,13 +183,15 @@ def _measure_single_process(
 
 
 def _measure_vector(
-    config: Config, episodes: list[Episode], steps: int, repeats: int, n_envs: int, lp_num_threads: int | None,
-    seed: int,
+    config: Config, episodes: list[Episode], steps: int, repeats: int, n_processes: int, per_worker: int,
+    lp_num_threads: int | None, seed: int,
 ) -> list[float]:
+    n_envs = n_processes * per_worker
     calls = math.ceil(steps / n_envs)
     rng = np.random.default_rng([seed, 2])
     actions = rng.integers(1, 4, size=(calls, n_envs))
-    with VectorPointNavEnv(config, [episodes] * n_envs, lp_num_threads=lp_num_threads, seed=seed) as venv:
+    with VectorPointNavEnv(config, [episodes] * n_envs, lp_num_threads=lp_num_threads, seed=seed,
+                           envs_per_worker=per_worker) as venv:
         venv.reset()
         for batch in actions[: max(1, WARMUP_FRAMES // n_envs)]:
             venv.step(batch)

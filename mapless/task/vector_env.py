@@ -1,4 +1,8 @@
-"""``VectorPointNavEnv``: N ``PointNavEnv`` instances, each in its own spawned worker process, stepped in lockstep.
+"""``VectorPointNavEnv``: N ``PointNavEnv`` instances in spawned worker processes, stepped in lockstep.
+
+Each worker hosts ``envs_per_worker`` environments and steps them one after the other per command, which
+amortizes the inter-process round trip (on small VMs a pipe wake-up costs ~0.1-0.3 ms, a quarter of a 160x90
+step) over several env steps.
 
 The batched API mirrors Gymnasium's ``AsyncVectorEnv`` (``reset`` -> ``(obs, infos)``, ``step`` -> ``(obs, rewards,
 terminated, truncated, infos)``, ``single_observation_space`` / ``observation_space``), with two differences:
@@ -54,8 +58,8 @@ _SHUTDOWN_JOIN_S = 5.0
 
 
 class VectorPointNavEnv:
-    """N ``PointNavEnv`` workers in spawned processes; see the module docstring for observations, autoreset and
-    seeds. ``episode_shards[i]`` is the episode list of env i."""
+    """N ``PointNavEnv`` in spawned worker processes (``envs_per_worker`` each); see the module docstring for
+    observations, autoreset and seeds. ``episode_shards[i]`` is the episode list of env i."""
 
     def __init__(
         self,
@@ -63,10 +67,11 @@ class VectorPointNavEnv:
         episode_shards: list[list[Episode]],
         *,
         sensors: bool = True,
-        lp_num_threads: int | None = 1,
+        lp_num_threads: int | None = 0,
         scenes_dir: str | Path | None = None,
         seed: int = 0,
         timeout_s: float = 120.0,
+        envs_per_worker: int = 1,
     ) -> None:
         if not episode_shards:
             raise ValueError("VectorPointNavEnv needs at least one episode shard")
@@ -75,7 +80,12 @@ class VectorPointNavEnv:
                 raise ValueError(f"episode shard {i} is empty")
         if lp_num_threads is not None and lp_num_threads < 0:
             raise ValueError(f"lp_num_threads={lp_num_threads} < 0")
+        if envs_per_worker < 1:
+            raise ValueError(f"envs_per_worker={envs_per_worker} < 1")
         self.num_envs = len(episode_shards)
+        self.envs_per_worker = envs_per_worker
+        self._groups = [list(range(start, min(start + envs_per_worker, self.num_envs)))
+                        for start in range(0, self.num_envs, envs_per_worker)]
         self.config = config
         self.lp_num_threads = lp_num_threads
         self.seed = seed
@@ -90,12 +100,13 @@ class VectorPointNavEnv:
         self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._conns, self._shms, self._arrays)
 
         ctx = mp.get_context("spawn")
-        for i, shard in enumerate(episode_shards):
+        for w, group in enumerate(self._groups):
             parent_conn, child_conn = ctx.Pipe()
             proc = ctx.Process(
                 target=_worker,
-                args=(i, config, list(shard), sensors, lp_num_threads, scenes_dir, child_conn),
-                name=f"VectorPointNavEnv-worker-{i}",
+                args=(w, group, config, [list(episode_shards[i]) for i in group], sensors, lp_num_threads,
+                      scenes_dir, child_conn),
+                name=f"VectorPointNavEnv-worker-{w}",
                 daemon=True,
             )
             proc.start()
@@ -103,7 +114,7 @@ class VectorPointNavEnv:
             self._processes.append(proc)
             self._conns.append(parent_conn)
 
-        ready = [self._receive(i) for i in range(self.num_envs)]
+        ready = [self._receive(w) for w in range(len(self._groups))]
         self.single_observation_space, self.single_action_space = ready[0]
         for i, (obs_space, act_space) in enumerate(ready[1:], start=1):
             if obs_space != self.single_observation_space or act_space != self.single_action_space:
@@ -123,7 +134,7 @@ class VectorPointNavEnv:
             self._shms.append(shm)
             self._arrays[key] = np.ndarray(shape, dtype=space.dtype, buffer=shm.buf)
             layout[key] = (shm.name, shape, space.dtype.str)
-        self._broadcast([("attach", layout)] * self.num_envs)
+        self._broadcast([("attach", layout)] * len(self._groups))
 
     # ------------------------------------------------------------------------------------------------- API
     def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
@@ -132,7 +143,7 @@ class VectorPointNavEnv:
             seed = self.seed
         self._seeded = True
         seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
-        infos = self._broadcast([("reset", s) for s in seeds])
+        infos = self._gather([("reset", [seeds[i] for i in group]) for group in self._groups])
         self._needs_reset = False
         return self._observations(), infos
 
@@ -150,7 +161,7 @@ class VectorPointNavEnv:
             raise ValueError(f"actions has shape {actions.shape}, expected ({self.num_envs},)")
         if not np.issubdtype(actions.dtype, np.integer):
             raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
-        results = self._broadcast([("step", int(a)) for a in actions])
+        results = self._gather([("step", [int(actions[i]) for i in group]) for group in self._groups])
         rewards = np.array([r[0] for r in results], dtype=np.float64)
         terminated = np.array([r[1] for r in results], dtype=bool)
         truncated = np.array([r[2] for r in results], dtype=bool)
@@ -176,8 +187,13 @@ class VectorPointNavEnv:
     def _observations(self) -> dict[str, np.ndarray]:
         return {key: array.copy() for key, array in self._arrays.items()}
 
+    def _gather(self, messages: list[tuple[str, Any]]) -> list[Any]:
+        """Send message w to worker w and return the per-env answers (lists, one item per hosted env) flattened in
+        env order."""
+        return [item for answer in self._broadcast(messages) for item in answer]
+
     def _broadcast(self, messages: list[tuple[str, Any]]) -> list[Any]:
-        """Send message i to worker i, then collect every answer (raising on the first failure)."""
+        """Send message w to worker w, then collect every answer (raising on the first failure)."""
         if self.closed:
             raise RuntimeError("VectorPointNavEnv is closed")
         for i, message in enumerate(messages):
@@ -185,7 +201,7 @@ class VectorPointNavEnv:
                 self._conns[i].send(message)
             except (BrokenPipeError, ConnectionResetError) as err:
                 raise self._failure(i, f"cannot send to the worker ({err}); {self._exit_status(i)}") from err
-        return [self._receive(i) for i in range(self.num_envs)]
+        return [self._receive(w) for w in range(len(messages))]
 
     def _receive(self, index: int) -> Any:
         conn = self._conns[index]
@@ -247,27 +263,32 @@ def _shutdown(
 
 def _worker(
     index: int,
+    env_indices: list[int],
     config: Config,
-    episodes: list[Episode],
+    shards: list[list[Episode]],
     sensors: bool,
     lp_num_threads: int | None,
     scenes_dir: str | Path | None,
     conn: Connection,
 ) -> None:
-    """Worker loop: build the env, report its spaces, attach the shared buffers, then serve reset/step until
-    'close' or the parent hangs up. Every exception is sent back as ("error", (message, traceback))."""
+    """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
+    buffers, then serve reset/step (one item per hosted env) until 'close' or the parent hangs up. Every
+    exception is sent back as ("error", (message, traceback))."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it closes us
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
-    env: PointNavEnv | None = None
+    envs: list[PointNavEnv] = []
     shms: list[SharedMemory] = []
-    rows: dict[str, np.ndarray] = {}
+    rows: list[dict[str, np.ndarray]] = []
+    buffers: dict[str, np.ndarray] = {}
     try:
         try:
-            env = PointNavEnv(config, episodes, scenes_dir=scenes_dir, sensors=sensors,
-                              source=f"vector env shard {index}")
-            conn.send(("ok", (env.observation_space, env.action_space)))
+            for i, shard in zip(env_indices, shards):
+                envs.append(PointNavEnv(config, shard, scenes_dir=scenes_dir, sensors=sensors,
+                                        source=f"vector env shard {i}"))
+            conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
         except Exception as err:  # forwarded to the parent, which raises it
+            envs.clear()
             conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
         while True:
             try:
@@ -277,35 +298,43 @@ def _worker(
             if command == "close":
                 return
             try:
-                if env is None:
+                if not envs:
                     raise RuntimeError("the environment failed to build")
                 if command == "attach":
                     for key, (name, shape, dtype) in data.items():
                         shm = SharedMemory(name=name)
                         shms.append(shm)
-                        rows[key] = np.ndarray(shape, dtype=np.dtype(dtype), buffer=shm.buf)[index]
+                        buffers[key] = np.ndarray(shape, dtype=np.dtype(dtype), buffer=shm.buf)
+                    rows = [{key: array[i] for key, array in buffers.items()} for i in env_indices]
                     conn.send(("ok", None))
                 elif command == "reset":
-                    obs, info = env.reset(seed=data)
-                    _write(rows, obs)
-                    conn.send(("ok", info))
+                    infos = []
+                    for env, row, seed in zip(envs, rows, data):
+                        obs, info = env.reset(seed=seed)
+                        _write(row, obs)
+                        infos.append(info)
+                    conn.send(("ok", infos))
                 elif command == "step":
-                    obs, reward, terminated, truncated, info = env.step(data)
-                    if terminated or truncated:
-                        final_info = info
-                        obs, info = env.reset()
-                        info["final_info"] = final_info
-                    _write(rows, obs)
-                    conn.send(("ok", (reward, terminated, truncated, info)))
+                    results = []
+                    for env, row, action in zip(envs, rows, data):
+                        obs, reward, terminated, truncated, info = env.step(action)
+                        if terminated or truncated:
+                            final_info = info
+                            obs, info = env.reset()
+                            info["final_info"] = final_info
+                        _write(row, obs)
+                        results.append((reward, terminated, truncated, info))
+                    conn.send(("ok", results))
                 else:
                     raise RuntimeError(f"unknown command {command!r}")
             except Exception as err:  # forwarded to the parent, which raises it
                 conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
     finally:
         rows.clear()
+        buffers.clear()  # drop the views first: a SharedMemory with exported buffers cannot close
         for shm in shms:
             shm.close()
-        if env is not None:
+        for env in envs:
             env.close()
         conn.close()
 
