@@ -152,7 +152,8 @@ def cmd_episodes_generate(args: argparse.Namespace) -> int:
 def cmd_bench_sim(args: argparse.Namespace) -> int:
     from mapless.eval.bench_sim import bench_sim
 
-    result = bench_sim(preset_names=tuple(args.presets.split(",")), steps=args.steps, repeats=args.repeats)
+    result = bench_sim(preset_names=tuple(args.presets.split(",")), steps=args.steps, repeats=args.repeats,
+                       n_envs=args.processes, envs_per_worker=args.envs_per_worker)
     print(json.dumps(result))
     return 0
 
@@ -232,8 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("sim", help="raw render FPS, env steps/s, 2-process vector env steps/s")
     p.add_argument("--json", action="store_true", help="print the JSON result (always on; kept for scripts)")
     p.add_argument("--presets", default="cpu,paper")
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--steps", type=_positive_int, default=1000)
+    p.add_argument("--repeats", type=_positive_int, default=3)
+    p.add_argument("--processes", type=_positive_int, default=2, help="vector env worker processes")
+    p.add_argument("--envs-per-worker", type=_positive_int, default=2)
     p.set_defaults(func=cmd_bench_sim)
     return parser
 

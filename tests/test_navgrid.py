@@ -239,14 +239,9 @@ def test_corner_and_door_paths_never_cut_through_walls(l_corridor, door_room):
             geo = grid.geodesic_distance(s, g)
             assert math.hypot(*(s - g)[[0, 2]]) < analytic - 0.02
             assert geo >= 0.99 * analytic, (s, g, geo, analytic)
-            assert geo <= 1.02 * analytic + 0.10, (s, g, geo, analytic)  # regression guard; see the xfail below
+            assert geo <= 1.02 * analytic + 0.10, (s, g, geo, analytic)  # never cuts through walls
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: fast marching overestimates geodesics that bend around obstacle corners, ~2-4.5 cm per corner: "
-    "+1.8-3.4 cm (0.6-1.7 %) around the L corridor's corner and +4.1-9.0 cm (1.4-3.1 %) through the doorway "
-    "(two jamb corners) on 1.7-5.2 m paths. Not the erosion: an exact any-angle path through the same navigable "
-    "cells is shorter than the FMM value by about the same amount. Halving cell_m cut it 7 -> 1.7 cm."))
 def test_corner_and_door_geodesic_within_two_percent_of_analytic(l_corridor, door_room):
     worst = 0.0
     for grid, pairs, ref in ((l_corridor, _l_pairs(l_corridor, 25, 2), _l_reference),

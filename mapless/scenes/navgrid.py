@@ -51,6 +51,9 @@ class NavGrid:
     """(rows, cols) bool: cells blocked by geometry in the body's height band (before erosion), for drawing."""
     floor: np.ndarray
     """(rows, cols) bool: cells with walkable floor (before erosion), for drawing."""
+    fmm_upsample: int = 2
+    """Fast marching runs on a grid this many times finer than the cells (each cell split into u x u), which
+    halves its error around obstacle corners (2-4 cm per corner at u = 1)."""
     islands: np.ndarray = field(init=False)
     """(rows, cols) int32 island label, 0 where not navigable."""
     island_radius: np.ndarray = field(init=False)
@@ -154,19 +157,23 @@ class NavGrid:
         mask = self.islands == island
         rows, cols = np.nonzero(mask)
         r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-        sub = mask[r0:r1, c0:c1]
-        h = self.cell_m
-        xs = self.origin[0] + (np.arange(c0, c1) + 0.5) * h
-        zs = self.origin[1] + (np.arange(r0, r1) + 0.5) * h
+        u = self.fmm_upsample
+        sub = np.kron(mask[r0:r1, c0:c1], np.ones((u, u), dtype=bool))
+        h = self.cell_m / u
+        xs = self.origin[0] + c0 * self.cell_m + (np.arange(sub.shape[1]) + 0.5) * h
+        zs = self.origin[1] + r0 * self.cell_m + (np.arange(sub.shape[0]) + 0.5) * h
         dist = np.hypot(xs[None, :] - float(goal[0]), zs[:, None] - float(goal[2]))
         # Zero level set: a circle of 3 cells around the goal (exact Euclidean values inside it). A larger seed
         # than one cell keeps second-order FMM within 1 % of the Euclidean distance in open space.
-        seed_r = max(3 * h, float(dist[sub].min()) + 1e-6)
+        seed_r = max(3 * self.cell_m, float(dist[sub].min()) + 1e-6)
         phi = np.ma.MaskedArray(dist - seed_r, mask=~sub)
         d = skfmm.distance(phi, dx=h, order=2)
         values = np.where(sub, np.ma.filled(d, np.inf) + seed_r, np.inf)
-        values[sub & (dist <= seed_r)] = dist[sub & (dist <= seed_r)]
-        out[r0:r1, c0:c1] = values
+        inside = sub & (dist <= seed_r)
+        values[inside] = dist[inside]
+        # Back to cell centres: the mean of each cell's u x u sub-cells (symmetric about the centre).
+        coarse = values.reshape(r1 - r0, u, c1 - c0, u).mean(axis=(1, 3))
+        out[r0:r1, c0:c1] = np.where(mask[r0:r1, c0:c1], coarse, np.inf)
         return out
 
     def geodesic_distance(self, start: np.ndarray, goal: np.ndarray) -> float:
