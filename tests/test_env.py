@@ -252,10 +252,10 @@ def test_stop_on_step_500_near_the_goal_succeeds(episodes):
     planner = HeuristicPlanner(env)
     env.reset(seed=0)
     steps = 0
-    while env.distance_to_goal() >= 0.3:
-        action = planner.act(None)
-        env.step(TURN_LEFT if action == STOP else action)
+    while (action := planner.act(None)) != STOP:  # the planner stops only within the success distance
+        env.step(action)
         steps += 1
+    assert env.distance_to_goal() < 0.36 and steps < 400
     while steps < 499:
         env.step(TURN_LEFT)  # noiseless turns keep the position
         steps += 1

@@ -53,23 +53,52 @@ def next_waypoint(env: PointNavEnv, lookahead_m: float) -> np.ndarray:
     return best
 
 
-def best_primitive(env: PointNavEnv) -> tuple[float, int]:
-    """(geodesic distance after, first action) of the best primitive "k turns, then one step forward" (k up to half a
-    revolution each way), simulated without noise but with collision filtering; ties go to fewer turns."""
-    grid, field, motion = env.scene.navgrid, env.distance_field, env.config.motion
+def _primitive_ends(env: PointNavEnv, pose: np.ndarray) -> list[tuple[int, np.ndarray | None]]:
+    """For every primitive "k turns (k > 0 left, k < 0 right, up to half a revolution each way), then one step
+    forward" from ``pose``, simulated without noise but with collision filtering: (k, pose after), None where the
+    step is blocked (it moves less than half the commanded distance). Fewer turns first."""
+    grid, motion = env.scene.navgrid, env.config.motion
     n_turns = int(round(360.0 / motion.turn_deg))
     forward = noiseless_egomotion(MOVE_FORWARD, motion)
     turn = math.radians(motion.turn_deg)
-    best = (math.inf, 0)
+    out = []
     for k in sorted(range(-(n_turns // 2) + 1, n_turns // 2 + 1), key=abs):
-        pose = env.pose.copy()
-        pose[3] += k * turn
-        end = grid.try_step(pose[:3], compose(pose, forward)[:3])
-        value = grid.distance_to(field, end, env.goal_position)
-        if value < best[0] - 1e-9:
-            best = (value, k)
-    value, k = best
-    return value, MOVE_FORWARD if k == 0 else TURN_LEFT if k > 0 else TURN_RIGHT
+        turned = pose.copy()
+        turned[3] += k * turn
+        end = grid.try_step(turned[:3], compose(turned, forward)[:3])
+        moved = math.hypot(end[0] - pose[0], end[2] - pose[2])
+        out.append((k, np.array([end[0], end[1], end[2], turned[3]]) if moved >= 0.5 * motion.forward_m else None))
+    return out
+
+
+def _first_action(k: int) -> int:
+    return MOVE_FORWARD if k == 0 else TURN_LEFT if k > 0 else TURN_RIGHT
+
+
+def best_primitive(env: PointNavEnv) -> tuple[float, int]:
+    """(geodesic distance after, first action) of the primitive whose end point is nearest the goal; ties go to
+    fewer turns. When no single primitive gets closer (the agent is pinned against a corner the geodesic hugs),
+    pairs of primitives are searched, and the first action of the best pair is returned."""
+    grid, field, goal = env.scene.navgrid, env.distance_field, env.goal_position
+    here = env.distance_to_goal()
+    ends = _primitive_ends(env, env.pose)
+    best = (math.inf, 0)
+    for k, end in ends:
+        if end is not None:
+            value = grid.distance_to(field, end[:3], goal)
+            if value < best[0] - 1e-9:
+                best = (value, k)
+    if best[0] < here - 1e-3:
+        return best[0], _first_action(best[1])
+    for k, end in ends:
+        if end is None:
+            continue
+        for _, end2 in _primitive_ends(env, end):
+            if end2 is not None:
+                value = grid.distance_to(field, end2[:3], goal)
+                if value < best[0] - 1e-9:
+                    best = (value, k)
+    return best[0], _first_action(best[1])
 
 
 class ShortestPathFollower:
