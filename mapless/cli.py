@@ -77,6 +77,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from mapless.eval.figures import write_episode_gif
     from mapless.eval.runner import evaluate, write_json
     from mapless.task.env import PointNavEnv
     from mapless.task.episodes import generate_split_episodes
@@ -92,7 +93,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     env.close()
     write_json(result, out / "result.json")
     print(_summary(result), file=sys.stderr)
-    print(f"wrote {out / 'result.json'} and {len(result['figures'])} figures in {out / 'figures'}", file=sys.stderr)
+    # The same first episode again with the noisy RGB-D camera on, as the agent would see it.
+    env = PointNavEnv(config, episodes[:1], sensors=True, source="procedural test")
+    agent = HeuristicPlanner(env)
+    obs, _ = env.reset(seed=0, options={"episode_index": 0})
+    rgb, depth, done = [obs["rgb"]], [obs["depth"]], False
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(agent.act(obs))
+        rgb.append(obs["rgb"])
+        depth.append(obs["depth"])
+        done = terminated or truncated
+    env.close()
+    write_episode_gif(rgb, depth, out / "episode_000_rgbd.gif")
+    print(f"wrote {out / 'result.json'}, {len(result['figures'])} figures in {out / 'figures'} and "
+          f"{out / 'episode_000_rgbd.gif'} (noisy RGB | depth)", file=sys.stderr)
     return 0
 
 

@@ -99,3 +99,18 @@ def plot_success_vs_distance(episodes: list[dict], path: str | Path, bins: int =
     ax.grid(alpha=0.3)
     ax.legend()
     _save(fig, path)
+
+
+def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str | Path, fps: int = 8) -> None:
+    """Animated GIF of an episode's observations: RGB (H, W, 3) uint8 beside depth (H, W, 1) in [0, 1] (grey)."""
+    from PIL import Image
+
+    frames = []
+    for color, d in zip(rgb, depth):
+        grey = (np.clip(d[..., 0], 0.0, 1.0) * 255).astype(np.uint8)
+        frames.append(Image.fromarray(np.concatenate([color, np.repeat(grey[..., None], 3, axis=2)], axis=1)))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.gif")
+    frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    os.replace(tmp, path)
