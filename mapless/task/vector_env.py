@@ -2,7 +2,8 @@
 
 Each worker hosts ``envs_per_worker`` environments and steps them one after the other per command, which
 amortizes the inter-process round trip (on small VMs a pipe wake-up costs ~0.1-0.3 ms, a quarter of a 160x90
-step) over several env steps.
+step) over several env steps. Between commands a worker polls its pipe for ``spin_wait_s`` (yielding the CPU)
+before it blocks, so that a command arriving soon does not pay the wake-up of a sleeping process.
 
 The batched API mirrors Gymnasium's ``AsyncVectorEnv`` (``reset`` -> ``(obs, infos)``, ``step`` -> ``(obs, rewards,
 terminated, truncated, infos)``, ``single_observation_space`` / ``observation_space``), with two differences:
@@ -37,6 +38,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import time
 import traceback
 import weakref
 from multiprocessing.connection import Connection
@@ -72,6 +74,7 @@ class VectorPointNavEnv:
         seed: int = 0,
         timeout_s: float = 120.0,
         envs_per_worker: int = 1,
+        spin_wait_s: float = 0.003,
     ) -> None:
         if not episode_shards:
             raise ValueError("VectorPointNavEnv needs at least one episode shard")
@@ -105,7 +108,7 @@ class VectorPointNavEnv:
             proc = ctx.Process(
                 target=_worker,
                 args=(w, group, config, [list(episode_shards[i]) for i in group], sensors, lp_num_threads,
-                      scenes_dir, child_conn),
+                      scenes_dir, spin_wait_s, child_conn),
                 name=f"VectorPointNavEnv-worker-{w}",
                 daemon=True,
             )
@@ -269,6 +272,7 @@ def _worker(
     sensors: bool,
     lp_num_threads: int | None,
     scenes_dir: str | Path | None,
+    spin_wait_s: float,
     conn: Connection,
 ) -> None:
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
@@ -292,6 +296,7 @@ def _worker(
             conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
         while True:
             try:
+                _poll_briefly(conn, spin_wait_s)
                 command, data = conn.recv()
             except EOFError:
                 return  # the parent is gone
@@ -337,6 +342,13 @@ def _worker(
         for env in envs:
             env.close()
         conn.close()
+
+
+def _poll_briefly(conn: Connection, seconds: float) -> None:
+    """Poll ``conn`` without sleeping for up to ``seconds``, yielding the CPU between polls."""
+    end = time.perf_counter() + seconds
+    while not conn.poll(0) and time.perf_counter() < end:
+        os.sched_yield()
 
 
 def _write(rows: dict[str, np.ndarray], obs: dict[str, np.ndarray]) -> None:
