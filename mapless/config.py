@@ -205,6 +205,68 @@ class HouseConfig:
 
 
 @dataclass(frozen=True)
+class VOModelConfig:
+    """The visual odometry network (PAPER.md section 2.3; rpartsey/pointgoal-navigation ``VONetV3``).
+
+    Defaults are the paper's model. Its "180x360" input is ambiguous: 360x640 halved is 180x320, the official
+    configs say ``in_height 180, in_width 320``, and 180x360 would change the aspect ratio; mapless resizes the
+    360x640 pair to 180x320, keeping 16:9.
+    """
+
+    encoder: str = "resnet50"
+    """'resnet18', 'resnet50' (habitat's blocks, see mapless/nets/resnet.py) or 'tiny' (BasicBlock [1, 1, 1, 1])."""
+    base_planes: int = 32
+    """Stem width; 32 is habitat's half width. GroupNorm uses base_planes // 2 groups (habitat's ngroups)."""
+    input_height: int = 180
+    """Height the frame pair is resized to before the encoder, pixels."""
+    input_width: int = 320
+    """Width the frame pair is resized to before the encoder, pixels."""
+    modalities: str = "rgbd"
+    """Frames fed to the encoder: 'rgbd' (8 channels), 'depth' (2) or 'rgb' (6); order in vo/model.py stack_pair."""
+    embedding: str = "fc2"
+    """Frozen action embedding: 'none', 'fc1' (concatenated to the first FC input, the paper's 1FC) or 'fc2'
+    (concatenated to every FC input, the paper's 2FC; the same as 'fc1' when fc_layers is 1)."""
+    embedding_dim: int = 16
+    """Length of the frozen per-action embedding vector (paper: 16)."""
+    fc_layers: int = 2
+    """Linear layers in the head, the last one giving the 4 outputs (paper: 2; the official code has 3)."""
+    fc_width: int = 512
+    """Output width of every hidden FC layer (not stated in the paper; 512 in the official configs)."""
+    dropout: float = 0.2
+    """Dropout probability on the hidden FC activations between FC layers; never on the action embedding."""
+    compression_channels: int | None = None
+    """Output channels of the 3x3 conv + GroupNorm(1) + ReLU compression before flatten; None picks habitat's
+    rule round(2048 / (h * w)) for the encoder's (h, w) output map (flattened size about 2048)."""
+    num_actions: int = 3
+    """Embedded actions: 0 MOVE_FORWARD, 1 TURN_LEFT, 2 TURN_RIGHT (env actions 1..3 minus 1; STOP has no pair)."""
+    seed: int = 0
+    """Seed of the N(0, 1) draw of the frozen action embedding."""
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ("resnet18", "resnet50", "tiny"):
+            raise ValueError(f"unknown VO encoder {self.encoder!r}; expected 'resnet18', 'resnet50' or 'tiny'")
+        if self.modalities not in ("rgbd", "depth", "rgb"):
+            raise ValueError(f"unknown VO modalities {self.modalities!r}; expected 'rgbd', 'depth' or 'rgb'")
+        if self.embedding not in ("none", "fc1", "fc2"):
+            raise ValueError(f"unknown VO embedding {self.embedding!r}; expected 'none', 'fc1' or 'fc2'")
+        if self.base_planes < 2 or self.base_planes % 2:
+            raise ValueError(f"VO base_planes={self.base_planes} must be even and >= 2 (GroupNorm base_planes // 2)")
+        if self.input_height < 8 or self.input_width < 8:
+            raise ValueError(f"VO input {self.input_height}x{self.input_width} is below 8x8")
+        if self.fc_layers < 1 or self.fc_width < 1 or self.embedding_dim < 1 or self.num_actions < 1:
+            raise ValueError("VO fc_layers, fc_width, embedding_dim and num_actions must be >= 1")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"VO dropout {self.dropout} outside [0, 1)")
+        if self.compression_channels is not None and self.compression_channels < 1:
+            raise ValueError(f"VO compression_channels={self.compression_channels} must be >= 1 or None")
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of the stacked frame pair: 2 x (3 rgb + 1 depth), 2 x 1 or 2 x 3."""
+        return {"rgbd": 8, "depth": 2, "rgb": 6}[self.modalities]
+
+
+@dataclass(frozen=True)
 class Config:
     """One whole mapless configuration; presets below, variants by ``dataclasses.replace``."""
 
@@ -219,6 +281,7 @@ class Config:
     task: TaskConfig = field(default_factory=TaskConfig)
     episodes: EpisodeGenConfig = field(default_factory=EpisodeGenConfig)
     houses: HouseConfig = field(default_factory=HouseConfig)
+    vo: VOModelConfig = field(default_factory=VOModelConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable) of every field."""
@@ -226,17 +289,25 @@ class Config:
 
 
 PAPER = Config(name="paper")
-"""The paper's sizes: 640x360 RGB-D camera (GPU users)."""
+"""The paper's sizes: 640x360 RGB-D camera, half-width ResNet-50 VO on the pair resized to 180x320 (GPU users)."""
 
-CPU = Config(name="cpu", camera=CameraConfig(width=160, height=90))
-"""Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size."""
+CPU = Config(
+    name="cpu",
+    camera=CameraConfig(width=160, height=90),
+    vo=VOModelConfig(encoder="resnet18", input_height=90, input_width=160),
+)
+"""Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size (VO: half-width
+ResNet-18 on the frames at camera size)."""
 
 TINY = Config(
     name="tiny",
     camera=CameraConfig(width=64, height=64),
     houses=HouseConfig(max_size_m=10.0, texture_px=64),
+    vo=VOModelConfig(
+        encoder="tiny", base_planes=8, input_height=64, input_width=64, fc_width=64, compression_channels=32
+    ),
 )
-"""Seconds-long tests: 64x64 frames and small houses."""
+"""Seconds-long tests: 64x64 frames, small houses and a ResNet-tiny VO."""
 
 PRESETS = {"tiny": TINY, "cpu": CPU, "paper": PAPER}
 

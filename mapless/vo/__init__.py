@@ -1,0 +1,1 @@
+"""Visual odometry: the egomotion network, its training and the Flip / Swap augmentations."""
