@@ -8,7 +8,7 @@ workers: a forked child of a process that made a context hangs; the vector env s
    For observations the same pass applies the Gaussian RGB noise (HS GaussianNoiseModel) per fragment;
 2. sensor pass (observations only): a full-screen pass applying Redwood depth noise (HS
    RedwoodDepthNoiseModel, with the table layout of ``SensorNoiseConfig``) to the clean depth, then the depth
-   clip and normalization of habitat-lab.
+   clip and normalization of habitat-lab; one fragment computes a 2x2 block of output pixels.
 
 Randomness is a counter-based hash (lowbias32) of (pixel, frame seed, word index), so a frame is a pure function
 of (scene, pose, seed). The three RGB normals and the disparity normal come from Box-Muller on 24-bit uniforms.
@@ -150,7 +150,7 @@ uniform float u_row_scale;
 uniform float u_min_depth;
 uniform float u_max_depth;
 uniform int u_normalize;
-layout(location = 0) out float out_depth;
+layout(location = 0) out vec4 out_depth4;
 """ + _NOISE_GLSL + """
 int jitter(uint bits16) {
     // Offset floor(0.25 m r + 0.5), r ~ N(0, 1), from its exact CDF; the 16-bit uniform is centred in its bin
@@ -178,17 +178,26 @@ float redwood(ivec2 px, uint jitter_bits, float r2) {
 }
 
 void main() {
-    ivec2 px = ivec2(gl_FragCoord.xy);
-    float d;
+    // One fragment per 2x2 pixel block (the Redwood model's own downsampling grid): the block's four outputs
+    // (x0y0, x1y0, x0y1, x1y1) go to the four channels, sharing one Box-Muller pair per two pixels and the
+    // per-fragment overhead of llvmpipe (half the cost of one fragment per pixel).
+    ivec2 p0 = ivec2(gl_FragCoord.xy) * 2;
+    vec4 d;
     if (u_redwood_on == 1) {
-        uint key = lowbias32(uint(px.y * u_size.x + px.x) ^ lowbias32(u_seed ^ 0x5bd1e995u));
-        d = redwood(px, random_word(key, 1u), box_muller(random_word(key, 2u), random_word(key, 3u)).x);
+        uint key = lowbias32(uint(p0.y * u_size.x + p0.x) ^ lowbias32(u_seed ^ 0x5bd1e995u));
+        vec2 na = box_muller(random_word(key, 5u), random_word(key, 6u));
+        vec2 nb = box_muller(random_word(key, 7u), random_word(key, 8u));
+        d = vec4(redwood(p0, random_word(key, 1u), na.x), redwood(p0 + ivec2(1, 0), random_word(key, 2u), na.y),
+                 redwood(p0 + ivec2(0, 1), random_word(key, 3u), nb.x),
+                 redwood(p0 + ivec2(1, 1), random_word(key, 4u), nb.y));
     } else {
-        d = texelFetch(u_depth, px, 0).r;
+        ivec2 hi = u_size - 1;
+        d = vec4(texelFetch(u_depth, min(p0, hi), 0).r, texelFetch(u_depth, min(p0 + ivec2(1, 0), hi), 0).r,
+                 texelFetch(u_depth, min(p0 + ivec2(0, 1), hi), 0).r, texelFetch(u_depth, min(p0 + 1, hi), 0).r);
     }
     d = clamp(d, u_min_depth, u_max_depth);
     if (u_normalize == 1) d = (d - u_min_depth) / (u_max_depth - u_min_depth);
-    out_depth = d;
+    out_depth4 = d;
 }
 """
 
@@ -251,8 +260,10 @@ class Renderer:
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._zbuf = ctx.depth_renderbuffer((w, h))
         self._scene_fbo = ctx.framebuffer([self._color, self._depth], self._zbuf)
-        self._out_depth = ctx.renderbuffer((w, h), 1, dtype="f4")
+        self._blocks = ((h + 1) // 2, (w + 1) // 2)
+        self._out_depth = ctx.renderbuffer((self._blocks[1], self._blocks[0]), 4, dtype="f4")
         self._sensor_fbo = ctx.framebuffer([self._out_depth])
+        self._depth_blocks = np.empty((*self._blocks, 4), dtype=np.float32)
         tri = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")
         self._tri = ctx.buffer(tri.tobytes())
         self._quad = ctx.vertex_array(self._sensor_prog, [(self._tri, "2f", "in_xy")])
@@ -374,7 +385,10 @@ class Renderer:
         self._u_seed.value = seed
         self._quad.render(moderngl.TRIANGLES)
         self._scene_fbo.read_into(self._rgb, components=3, attachment=0)
-        self._sensor_fbo.read_into(self._depth_out, components=1, attachment=0, dtype="f4")
+        self._sensor_fbo.read_into(self._depth_blocks, components=4, attachment=0, dtype="f4")
+        hb, wb = self._blocks
+        blocks = self._depth_blocks.reshape(hb, wb, 2, 2).transpose(0, 2, 1, 3).reshape(2 * hb, 2 * wb)
+        self._depth_out[...] = blocks[: self.camera.height, : self.camera.width]
         return self._rgb.copy(), self._depth_out.copy()
 
     def release(self) -> None:
