@@ -163,6 +163,16 @@ def cmd_episodes_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vo_collect(args: argparse.Namespace) -> int:
+    from mapless.vo.data import collect
+
+    config = _config(args)
+    manifest = collect(args.out, args.split, args.pairs, config, seed=args.seed, workers=args.workers)
+    totals = manifest.get("totals", {})
+    print(json.dumps({"out": str(Path(args.out) / args.split), "split": args.split, "totals": totals}))
+    return 0
+
+
 def cmd_bench_sim(args: argparse.Namespace) -> int:
     from mapless.eval.bench_sim import bench_sim
 
@@ -241,6 +251,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output .json.gz")
     p.set_defaults(func=cmd_episodes_generate)
+
+    vo = sub.add_parser("vo", help="visual odometry: pair data").add_subparsers(dest="vo_command", required=True)
+    p = vo.add_parser("collect", help="frame pairs along oracle trajectories, as tar shards + manifest (resumable)")
+    common(p)
+    p.add_argument("--split", default="train", choices=("train", "val", "test"))
+    p.add_argument("--pairs", type=_positive_int, required=True, help="number of pairs to have in the end")
+    p.add_argument("--out", default="outputs/vo_data")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (0: in this process)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_vo_collect)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON on stdout)").add_subparsers(
         dest="bench_command", required=True)

@@ -267,6 +267,104 @@ class VOModelConfig:
 
 
 @dataclass(frozen=True)
+class VOTrainConfig:
+    """Training of the VO model (PAPER.md section 2.3; ``mapless.vo.train``): Adam, batch 32, plain MSE on the
+    egomotion, early stopping on the validation loss."""
+
+    lr: float = 1e-4
+    """Adam learning rate (paper: 1e-4, no schedule stated, none used)."""
+    batch_size: int = 32
+    """Pairs per optimizer step *per process*; under DDP the effective batch is batch_size x WORLD_SIZE (the paper
+    does not say whether its 32 is per GPU)."""
+    epochs: int = 50
+    """Upper bound on training epochs (paper: 50; 90 for its 5M-pair row)."""
+    patience: int = 5
+    """Early stopping: stop after this many consecutive epochs without a new best validation loss (the paper stops
+    early on val loss without giving a patience)."""
+    min_delta: float = 0.0
+    """An epoch's validation loss is a new best only if it is below the best so far minus this."""
+    flip_p: float = 0.5
+    """Per-pair probability of the Flip augmentation (0 disables it; 0.5 = "the original plus one flipped copy")."""
+    swap_p: float = 0.0
+    """Per-turn probability of the Swap augmentation; off by default because Swap alone hurt in the paper (Table 1
+    r8 vs r6), though Flip+Swap (0.5, 0.5) is its best at 1.5M pairs."""
+    val_tta: bool = False
+    """Also report validation MAE with test-time ensembling (Flip + Swap); costs about 3x a plain validation."""
+    checkpoint_every: int = 1000
+    """Write ``last.pt`` every this many optimizer steps (and at every epoch end)."""
+    log_every: int = 50
+    """Log the training loss every this many optimizer steps."""
+    num_workers: int = 0
+    """DataLoader worker processes per rank."""
+    seed: int = 0
+    """Base seed: shuffling uses it as is (equal on every rank); dropout and augmentation use seed + rank."""
+
+    def __post_init__(self) -> None:
+        if self.lr < 0 or self.batch_size < 1 or self.epochs < 0 or self.patience < 1 or self.min_delta < 0:
+            raise ValueError("VO training needs lr >= 0, batch_size >= 1, epochs >= 0, patience >= 1, min_delta >= 0")
+        if not (0.0 <= self.flip_p <= 1.0 and 0.0 <= self.swap_p <= 1.0):
+            raise ValueError(f"VO flip_p={self.flip_p} and swap_p={self.swap_p} must lie in [0, 1]")
+        if self.checkpoint_every < 1 or self.log_every < 1 or self.num_workers < 0:
+            raise ValueError("VO checkpoint_every and log_every must be >= 1 and num_workers >= 0")
+
+
+@dataclass(frozen=True)
+class VODataConfig:
+    """The VO pair dataset (PAPER.md section 2.5; written and read by ``mapless.vo.data``).
+
+    Pairs are sampled along oracle trajectories under the full PointNav-v2 noise: each non-STOP step is kept with
+    probability ``fraction(split)``. Houses are drawn uniformly from the first ``num_scenes(split)`` houses of the
+    split, ``episodes_per_house`` episodes each. The collection seed is an argument of ``collect``, recorded in
+    the manifest, not a field here.
+    """
+
+    fraction_train: float = 0.2
+    """Probability that a step of a train trajectory becomes a pair (paper: 20 % of the pairs)."""
+    fraction_val: float = 0.75
+    """Probability for val (and test) trajectories (paper: 75 %)."""
+    pairs_per_shard: int = 1000
+    """Pairs per shard file: 148 MB at the cpu preset's 160x90 (``mapless.vo.data.bytes_per_pair``)."""
+    oracle: str = "planner"
+    """Trajectory oracle: 'planner' (HeuristicPlanner, the paper's) or 'follower' (ShortestPathFollower)."""
+    families: tuple[str, ...] = ("apartment",)
+    """Procedural house families; each house draws one uniformly."""
+    train_scenes: int = 1000
+    """Train pairs come from the first this many houses of the train split (Gibson 4+ train has 72)."""
+    val_scenes: int = 100
+    """Houses of the val (and test) pairs (Gibson 4+ val has 14)."""
+    episodes_per_house: int = 5
+    """Consecutive episodes run in one house before the next house is drawn."""
+    depth_encoding: str = "uint16"
+    """Stored depth: 'uint16' = round(65535 d / d_max), d_max = 1 for normalized depth (else max_depth_m), maximum
+    error d_max / 131070 (7.6e-6 of the range: 0.076 mm of the 9.9 m normalized range); 'float32' is exact."""
+
+    def __post_init__(self) -> None:
+        for name in ("fraction_train", "fraction_val"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"VO data {name}={getattr(self, name)} outside (0, 1]")
+        if min(self.pairs_per_shard, self.train_scenes, self.val_scenes, self.episodes_per_house) < 1:
+            raise ValueError("VO data pairs_per_shard, train_scenes, val_scenes and episodes_per_house must be >= 1")
+        if self.oracle not in ("planner", "follower"):
+            raise ValueError(f"unknown VO data oracle {self.oracle!r}; expected 'planner' or 'follower'")
+        if not self.families or any(f not in ("apartment", "office") for f in self.families):
+            raise ValueError(f"VO data families {self.families!r} must be a non-empty subset of apartment, office")
+        if self.depth_encoding not in ("uint16", "float32"):
+            raise ValueError(f"unknown VO data depth_encoding {self.depth_encoding!r}; expected 'uint16' or 'float32'")
+
+    def fraction(self, split: str) -> float:
+        """Keep probability of a step of ``split``'s trajectories."""
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        return self.fraction_train if split == "train" else self.fraction_val
+
+    def num_scenes(self, split: str) -> int:
+        """How many houses (the first of the split's seed range) ``split``'s pairs come from."""
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        return self.train_scenes if split == "train" else self.val_scenes
+
+
+@dataclass(frozen=True)
 class Config:
     """One whole mapless configuration; presets below, variants by ``dataclasses.replace``."""
 
@@ -282,13 +380,15 @@ class Config:
     episodes: EpisodeGenConfig = field(default_factory=EpisodeGenConfig)
     houses: HouseConfig = field(default_factory=HouseConfig)
     vo: VOModelConfig = field(default_factory=VOModelConfig)
+    vo_train: VOTrainConfig = field(default_factory=VOTrainConfig)
+    vo_data: VODataConfig = field(default_factory=VODataConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable) of every field."""
         return asdict(self)
 
 
-PAPER = Config(name="paper")
+PAPER = Config(name="paper", vo_data=VODataConfig(pairs_per_shard=250))
 """The paper's sizes: 640x360 RGB-D camera, half-width ResNet-50 VO on the pair resized to 180x320 (GPU users)."""
 
 CPU = Config(
@@ -306,6 +406,7 @@ TINY = Config(
     vo=VOModelConfig(
         encoder="tiny", base_planes=8, input_height=64, input_width=64, fc_width=64, compression_channels=32
     ),
+    vo_data=VODataConfig(pairs_per_shard=20, train_scenes=20, val_scenes=5, episodes_per_house=2),
 )
 """Seconds-long tests: 64x64 frames, small houses and a ResNet-tiny VO."""
 

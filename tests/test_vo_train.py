@@ -1,0 +1,414 @@
+"""VO training: it learns a synthetic egomotion; an interrupted and resumed run is bitwise the uninterrupted one (map-
+style and iterable data); best.pt is the val-loss argmin; early stopping; wrong-config and corrupt checkpoints fail
+naming the file and leave it untouched; Table S1's per-action MAE against hand-computed values (with and without
+test-time ensembling); two-process gloo DDP gives the full-batch gradient and the single-process step."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import socket
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import IterableDataset
+
+from mapless.config import TINY
+from mapless.sim.actuation_noise import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from mapless.vo.model import VOModel
+from mapless.vo.train import (
+    CheckpointError,
+    collate_pairs,
+    epoch_indices,
+    evaluate_vo,
+    load_vo_checkpoint,
+    read_checkpoint,
+    setup_distributed,
+    train,
+)
+
+FAST = replace(
+    TINY,
+    vo_train=replace(TINY.vo_train, batch_size=8, log_every=2, checkpoint_every=3, flip_p=0.5, swap_p=0.5),
+)
+"""TINY (dropout 0.2) with batch 8 and both augmentations on, so a resume must restore every RNG stream."""
+
+NO_DROPOUT = replace(
+    TINY, vo=replace(TINY.vo, dropout=0.0), vo_train=replace(TINY.vo_train, flip_p=0.0, swap_p=0.0)
+)
+"""TINY without randomness in the step (GroupNorm, no dropout, no augmentation): DDP must equal one process."""
+
+
+def _pairs(n: int, seed: int, size: int = 64) -> list[dict]:
+    """Pairs whose frame t+1 is frame t rolled by s columns (s in -4..4) of a blocky texture; the egomotion is
+    (0.02 s, 0, -0.25 if forward else 0, 0.05 s): consistent with Flip (s -> -s) and, turns having dz 0, Swap."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        rgb = (np.kron(rng.random((8, 8, 3)), np.ones((size // 8, size // 8, 1))) * 255).astype(np.uint8)
+        depth = rgb[..., :1].astype(np.float32) / 255.0
+        shift, action = int(rng.integers(-4, 5)), int(rng.integers(MOVE_FORWARD, TURN_RIGHT + 1))
+        egomotion = np.array([0.02 * shift, 0.0, -0.25 if action == MOVE_FORWARD else 0.0, 0.05 * shift], np.float32)
+        out.append(
+            dict(rgb_t=rgb, depth_t=depth, rgb_t1=np.roll(rgb, shift, 1), depth_t1=np.roll(depth, shift, 1),
+                 action=action, egomotion=egomotion, scene_id=0, episode_id=i)
+        )
+    return out
+
+
+class _EpochStream(IterableDataset):
+    """An iterable dataset reshuffled per epoch by its own seed (set_epoch), as shard readers are."""
+
+    def __init__(self, samples: list[dict], seed: int) -> None:
+        self.samples, self.seed, self.epoch = samples, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __iter__(self):
+        for i in np.random.default_rng((self.seed, self.epoch)).permutation(len(self.samples)):
+            yield self.samples[i]
+
+
+@pytest.fixture
+def deterministic():
+    previous = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True)
+    yield
+    torch.use_deterministic_algorithms(previous)
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _assert_identical(a, b, where: str = "state") -> None:
+    """Bitwise equality of nested checkpoint contents (tensors by torch.equal, dtype included)."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), where
+        for key in a:
+            _assert_identical(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_identical(x, y, f"{where}[{i}]")
+    else:
+        assert a == b or (a != a and b != b), f"{where}: {a!r} != {b!r}"
+
+
+def _val_events(out_dir: Path) -> list[dict]:
+    lines = [json.loads(line) for line in (out_dir / "log.jsonl").read_text().splitlines()]
+    return [e for e in lines if e["event"] == "val"]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def test_collate_pairs_stacks_in_pair_channels_order_and_maps_actions():
+    samples = _pairs(3, seed=0)
+    samples[1] = dict(samples[1], depth_t=samples[1]["depth_t"][..., 0], depth_t1=samples[1]["depth_t1"][..., 0])
+    pair, action, egomotion = collate_pairs(samples, "rgbd")
+    assert pair.shape == (3, 8, 64, 64) and pair.dtype == torch.float32
+    s = samples[2]
+    assert torch.equal(pair[2, :3], torch.from_numpy(s["rgb_t"]).permute(2, 0, 1).float() / 255.0)
+    assert torch.equal(pair[2, 3], torch.from_numpy(s["depth_t"][..., 0]))
+    assert torch.equal(pair[2, 4:7], torch.from_numpy(s["rgb_t1"]).permute(2, 0, 1).float() / 255.0)
+    assert torch.equal(pair[1, 7], torch.from_numpy(samples[1]["depth_t1"]))
+    assert action.tolist() == [x["action"] - 1 for x in samples] and action.dtype == torch.int64
+    assert torch.equal(egomotion, torch.from_numpy(np.stack([x["egomotion"] for x in samples])))
+    assert collate_pairs(samples, "depth", size=(32, 32))[0].shape == (3, 2, 32, 32)
+    with pytest.raises(ValueError, match="'rgb_t'"):
+        collate_pairs([{k: v for k, v in s.items() if k != "rgb_t"}], "rgb")
+    with pytest.raises(ValueError, match="1..3"):
+        collate_pairs([dict(s, action=0)], "rgbd")
+
+
+def test_epoch_indices_are_disjoint_rank_shards_of_one_seeded_permutation():
+    shards = [epoch_indices(10, seed=3, epoch=1, rank=r, world_size=2) for r in (0, 1)]
+    assert sorted(shards[0] + shards[1]) == list(range(10))
+    assert shards[0] == epoch_indices(10, seed=3, epoch=1, rank=0, world_size=2)
+    assert epoch_indices(10, 3, 2, 0, 1) != epoch_indices(10, 3, 1, 0, 1)
+    assert sorted(epoch_indices(10, 3, 2, 0, 1)) == list(range(10))
+
+
+def test_training_for_fifty_steps_learns_the_shift(tmp_path):
+    config = replace(TINY, vo_train=replace(TINY.vo_train, batch_size=16, lr=3e-4, log_every=10))
+    train_data, val_data = _pairs(160, seed=0), _pairs(64, seed=100)
+    torch.manual_seed(config.vo_train.seed)  # train() initialises the same model from this seed
+    untrained = evaluate_vo(VOModel(config.vo), val_data)["loss"]
+    summary = train(config, train_data, val_data, tmp_path, epochs=5, progress=False)
+    assert summary["step"] == 50 and summary["epochs_completed"] == 5 and not summary["stopped_early"]
+    targets = np.stack([s["egomotion"] for s in val_data])
+    constant_predictor = float(targets.var(axis=0).mean())  # the best MSE of any input-independent prediction
+    losses = [h["val"]["loss"] for h in summary["history"]]
+    assert losses[-1] < 0.25 * untrained
+    assert losses[-1] < 0.9 * constant_predictor, (losses, constant_predictor)
+    events = [json.loads(line)["event"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert events[0] == "start" and events.count("train") == 5 and events.count("val") == 5 and events[-1] == "end"
+    assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())
+
+
+@pytest.mark.parametrize("stream", [False, True], ids=["map-style", "iterable"])
+@pytest.mark.parametrize("stop_at", [4, 5], ids=["mid-epoch", "epoch-end"])
+def test_interrupted_and_resumed_run_is_bitwise_the_uninterrupted_one(tmp_path, deterministic, stream, stop_at):
+    """40 pairs / batch 8 = 5 steps per epoch, 2 epochs; checkpoint_every 3 makes the resume point (step 4 or 5)
+    differ from the last periodic checkpoint, and step 5 ends epoch 0 before its validation."""
+    samples, val_data = _pairs(40, seed=1), _pairs(12, seed=2)
+    data = (lambda: _EpochStream(samples, seed=7)) if stream else (lambda: samples)
+    whole = train(FAST, data(), val_data, tmp_path / "whole", epochs=2, progress=False)
+    first = train(FAST, data(), val_data, tmp_path / "split", epochs=2, max_steps=stop_at, progress=False)
+    assert first["interrupted"] and first["step"] == stop_at and first["history"] == []
+    resumed = train(FAST, data(), val_data, tmp_path / "split", epochs=2, progress=False)
+    assert resumed["step"] == whole["step"] == 10 and not resumed["interrupted"]
+    for name in ("last.pt", "best.pt"):
+        _assert_identical(read_checkpoint(tmp_path / "whole" / name), read_checkpoint(tmp_path / "split" / name), name)
+    assert resumed["history"] == whole["history"]
+
+
+class _ShiftingVal(IterableDataset):
+    """Validation pairs whose dz target moves by ``offsets[k]`` metres on the k-th pass: a val-loss curve chosen by
+    the test (the offsets dwarf the model's error), so its argmin is known in advance."""
+
+    def __init__(self, samples: list[dict], offsets: list[float], passes: int = 0) -> None:
+        self.samples, self.offsets, self.passes = samples, offsets, passes
+
+    def __iter__(self):
+        offset = np.array([0.0, 0.0, self.offsets[self.passes], 0.0], np.float32)
+        self.passes += 1
+        for s in self.samples:
+            yield dict(s, egomotion=s["egomotion"] + offset)
+
+
+def test_best_checkpoint_is_the_argmin_of_the_validation_loss(tmp_path):
+    offsets = [3.0, 1.0, 2.0, 0.5, 4.0, 5.0]  # val loss about offset^2 / 4: lowest after epoch 3, not the last
+    samples = _pairs(8, seed=4)
+    config = replace(FAST, vo_train=replace(FAST.vo_train, patience=10))
+    summary = train(config, _pairs(16, seed=3), _ShiftingVal(samples, offsets), tmp_path, epochs=6, progress=False)
+    losses = [e["loss"] for e in _val_events(tmp_path)]
+    assert len(losses) == 6 and int(np.argmin(losses)) == 3 == summary["best_epoch"]
+    assert summary["best_val_loss"] == min(losses)
+    best = read_checkpoint(tmp_path / "best.pt")
+    assert best["epoch"] == 4 and best["step"] == 4 * 2 and best["best_epoch"] == 3
+    model, _ = load_vo_checkpoint(tmp_path / "best.pt")
+    again = evaluate_vo(model, _ShiftingVal(samples, offsets, passes=3), batch_size=8)["loss"]
+    assert again == pytest.approx(losses[3], rel=1e-9, abs=0)  # best.pt holds the weights validated at epoch 3
+    assert read_checkpoint(tmp_path / "last.pt")["step"] == 6 * 2
+
+
+def test_early_stopping_after_patience_epochs_without_improvement(tmp_path):
+    config = replace(FAST, vo_train=replace(FAST.vo_train, lr=0.0, patience=2))  # lr 0: val loss never improves
+    data, val_data = _pairs(16, seed=5), _pairs(8, seed=6)
+    summary = train(config, data, val_data, tmp_path, epochs=10, progress=False)
+    assert summary["stopped_early"] and summary["epochs_completed"] == 3 and summary["best_epoch"] == 0
+    assert summary["step"] == 3 * 2
+    assert [json.loads(line)["event"] for line in (tmp_path / "log.jsonl").read_text().splitlines()][-2:] == [
+        "early_stop", "end"]
+    again = train(config, data, val_data, tmp_path, epochs=10, progress=False)  # a finished run stays finished
+    assert again["step"] == 6 and again["stopped_early"] and again["history"] == summary["history"]
+
+
+def test_resume_with_another_config_fails_naming_the_file_and_keeps_it(tmp_path):
+    data, val_data = _pairs(16, seed=7), _pairs(8, seed=8)
+    train(FAST, data, val_data, tmp_path, epochs=1, progress=False)
+    last = tmp_path / "last.pt"
+    before = _digest(last)
+    other_model = replace(FAST, vo=replace(FAST.vo, fc_width=32))
+    with pytest.raises(CheckpointError, match="vo.fc_width") as err:
+        train(other_model, data, val_data, tmp_path, epochs=2, progress=False)
+    assert str(last) in str(err.value)
+    with pytest.raises(CheckpointError, match=r"name: 'tiny' in the checkpoint, 'cpu' now"):
+        train(replace(FAST, name="cpu"), data, val_data, tmp_path, epochs=2, progress=False)
+    with pytest.raises(CheckpointError, match="vo_train.lr"):
+        train(replace(FAST, vo_train=replace(FAST.vo_train, lr=1e-3)), data, val_data, tmp_path, epochs=2,
+              progress=False)
+    assert _digest(last) == before and not (tmp_path / "last.pt.tmp").exists()
+    more = train(FAST, data, val_data, tmp_path, epochs=2, progress=False)  # epochs is a resumable field
+    assert more["step"] == 4 and more["epochs_completed"] == 2
+
+
+class _Evil:
+    """Pickles to a call that creates ``marker``: what weights_only loading must refuse to run."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_corrupt_or_unsafe_checkpoints_fail_naming_the_file(tmp_path):
+    data, val_data = _pairs(16, seed=9), _pairs(8, seed=10)
+    run = tmp_path / "run"
+    train(FAST, data, val_data, run, epochs=1, progress=False)
+    last = run / "last.pt"
+    last.write_bytes(last.read_bytes()[:1000])  # a torn write (what os.replace prevents)
+    before = _digest(last)
+    with pytest.raises(CheckpointError, match="corrupt or truncated") as err:
+        train(FAST, data, val_data, run, epochs=2, progress=False)
+    assert str(last) in str(err.value) and _digest(last) == before
+
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "mapless.vo.checkpoint/1", "model": _Evil(marker)}, evil)
+    with pytest.raises(CheckpointError, match="pickled objects or code") as err:
+        load_vo_checkpoint(evil)
+    assert str(evil) in str(err.value) and not marker.exists()
+
+    cases = {"empty.pt": b"", "text.pt": b"not a checkpoint at all"}
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(CheckpointError, match=name):
+            load_vo_checkpoint(tmp_path / name)
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="foreign.pt: not a mapless VO checkpoint"):
+        load_vo_checkpoint(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="missing.pt: cannot read"):
+        load_vo_checkpoint(tmp_path / "missing.pt")
+
+
+def test_load_vo_checkpoint_returns_the_trained_model_and_config(tmp_path):
+    val_data = _pairs(8, seed=12)
+    summary = train(FAST, _pairs(16, seed=11), val_data, tmp_path, epochs=1, seed=5, progress=False)
+    model, config = load_vo_checkpoint(tmp_path / "last.pt")
+    assert not model.training and config == replace(FAST, vo_train=replace(FAST.vo_train, seed=5, epochs=1))
+    assert evaluate_vo(model, val_data)["loss"] == pytest.approx(summary["val"]["loss"], rel=1e-9, abs=0)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Table S1 metrics
+
+
+class _TableModel(nn.Module):
+    """Predicts a fixed (dx, dy, dz, dyaw) per VO action, whatever the pair."""
+
+    def __init__(self, table: list[list[float]]) -> None:
+        super().__init__()
+        self.config = TINY.vo
+        self.table = nn.Parameter(torch.tensor(table, dtype=torch.float32))
+
+    def forward(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        assert pair.shape[1:] == (8, 64, 64)
+        return self.table[action]
+
+
+def _samples(rows: list[tuple[int, list[float]]]) -> list[dict]:
+    blank = dict(rgb_t=np.zeros((64, 64, 3), np.uint8), depth_t=np.zeros((64, 64, 1), np.float32))
+    blank.update(rgb_t1=blank["rgb_t"], depth_t1=blank["depth_t"])
+    return [dict(blank, action=a, egomotion=np.array(e, np.float32)) for a, e in rows]
+
+
+def test_per_action_mae_is_table_s1_on_hand_computed_values():
+    table = [[0.0, 0.0, -0.25, 0.0], [0.0, 0.0, 0.0, 0.5], [0.0, 0.0, 0.0, -0.5]]
+    data = _samples([
+        (MOVE_FORWARD, [0.01, 0.0, -0.25, 0.0]),    # err (-0.01, 0, 0, 0): |t| 0.01, |r| 0
+        (MOVE_FORWARD, [-0.02, 0.0, -0.24, 0.01]),  # err (0.02, 0, -0.01, -0.01): |t| 0.03, |r| 0.01
+        (TURN_LEFT, [0.0, 0.0, 0.0, 0.52]),         # err (0, 0, 0, -0.02): |t| 0, |r| 0.02
+        (TURN_RIGHT, [0.01, 0.0, 0.0, -0.5]),       # err (-0.01, 0, 0, 0): |t| 0.01, |r| 0
+    ])
+    m = evaluate_vo(_TableModel(table), data, batch_size=3)
+    expected = {"forward": (2.0, 0.5, 2), "left": (0.0, 2.0, 1), "right": (1.0, 0.0, 1), "total": (1.25, 0.75, 4)}
+    for name, (t_cm, r_crad, count) in expected.items():
+        assert m[name]["translation_cm"] == pytest.approx(t_cm, abs=1e-5), name
+        assert m[name]["rotation_crad"] == pytest.approx(r_crad, abs=1e-5), name
+        assert m[name]["count"] == count
+    assert m["loss"] == pytest.approx((1e-4 + 6e-4 + 4e-4 + 1e-4) / 16, rel=1e-5) and m["count"] == 4
+    only_forward = evaluate_vo(_TableModel(table), data[:2])
+    assert only_forward["right"]["count"] == 0 and np.isnan(only_forward["right"]["translation_cm"])
+    assert only_forward["total"]["translation_cm"] == pytest.approx(2.0, abs=1e-5)
+
+
+def test_per_action_mae_with_test_time_ensembling():
+    """Forward: mean of orig and Flip^-1(flip) = (0, dy, dz, 0) of the forward row. Left: mean of p_L, Flip^-1 of
+    p_R, Swap^-1 of p_R and (Flip Swap)^-1 of p_L = (0.01, 0, 0, 0.48); right, by symmetry, (-0.01, 0, 0, -0.48)."""
+    table = [[0.04, 0.02, -0.25, 0.06], [0.02, 0.0, 0.01, 0.5], [0.0, 0.01, 0.0, -0.46]]
+    data = _samples([
+        (MOVE_FORWARD, [0.0, 0.0, -0.25, 0.0]),  # TTA pred (0, 0.02, -0.25, 0): |t| 0.02, |r| 0
+        (TURN_LEFT, [0.0, 0.0, 0.0, 0.5]),       # TTA pred (0.01, 0, 0, 0.48): |t| 0.01, |r| 0.02
+        (TURN_RIGHT, [0.0, 0.0, 0.0, -0.5]),     # TTA pred (-0.01, 0, 0, -0.48): |t| 0.01, |r| 0.02
+    ])
+    m = evaluate_vo(_TableModel(table), data, tta=True)
+    expected = {"forward": (2.0, 0.0), "left": (1.0, 2.0), "right": (1.0, 2.0), "total": (4.0 / 3, 4.0 / 3)}
+    for name, (t_cm, r_crad) in expected.items():
+        assert m[name]["translation_cm"] == pytest.approx(t_cm, abs=1e-5), name
+        assert m[name]["rotation_crad"] == pytest.approx(r_crad, abs=1e-5), name
+    plain = evaluate_vo(_TableModel(table), data, tta=False)
+    assert plain["forward"]["translation_cm"] == pytest.approx(100 * (0.04 + 0.02), abs=1e-5)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# DDP
+
+B = 4
+"""Pairs per rank in the DDP test (2B in the single-process reference)."""
+
+
+def _ddp_worker(rank: int, port: int, out_dir: str) -> None:
+    """One of two gloo ranks: DDP gradients of half batches, then train() for one step on 2B pairs."""
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+                      WORLD_SIZE="2")
+    torch.set_num_threads(1)
+    info, created = setup_distributed("cpu")
+    assert created and info.rank == rank and info.world_size == 2
+    try:
+        torch.manual_seed(0)
+        model = VOModel(NO_DROPOUT.vo)
+        reference = copy.deepcopy(model)
+        pair, action, egomotion = collate_pairs(_pairs(2 * B, seed=20), "rgbd")
+        half = slice(rank * B, (rank + 1) * B)
+        ddp = DistributedDataParallel(model)
+        F.mse_loss(ddp(pair[half], action[half]), egomotion[half]).backward()
+        F.mse_loss(reference(pair, action), egomotion).backward()
+        grad_diff = max((p.grad - q.grad).abs().max().item() for p, q in zip(model.parameters(),
+                                                                             reference.parameters()))
+        grad_scale = max(q.grad.abs().max().item() for q in reference.parameters())
+
+        config = replace(NO_DROPOUT, vo_train=replace(NO_DROPOUT.vo_train, batch_size=B, log_every=1))
+        summary = train(config, _pairs(2 * B, seed=21), _pairs(7, seed=22), Path(out_dir) / f"rank{rank}",
+                        epochs=1, progress=False)
+        result = {"grad_diff": grad_diff, "grad_scale": grad_scale, "summary": summary}
+        (Path(out_dir) / f"result{rank}.json").write_text(json.dumps(result))
+    finally:
+        dist.destroy_process_group()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_process_ddp_matches_one_process_with_the_full_batch(tmp_path):
+    mp.spawn(_ddp_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    results = [json.loads((tmp_path / f"result{r}.json").read_text()) for r in (0, 1)]
+    for r in results:
+        assert r["grad_diff"] < 1e-6 and r["grad_scale"] > 1e-3  # averaged half-batch gradients = full batch
+    s0, s1 = results[0]["summary"], results[1]["summary"]
+    assert s0["world_size"] == 2 and s0["step"] == 1 and s0["val"] == s1["val"]  # all-reduced metrics
+    assert not (tmp_path / "rank1").exists()  # only rank 0 writes
+    assert {"last.pt", "best.pt", "log.jsonl"} <= {p.name for p in (tmp_path / "rank0").iterdir()}
+
+    ddp_model, _ = load_vo_checkpoint(tmp_path / "rank0" / "last.pt")
+    val_data = _pairs(7, seed=22)
+    full = evaluate_vo(ddp_model, val_data)  # one process on all 7 pairs: the ranks evaluated 4 + 3
+    assert full["count"] == s0["val"]["count"] == 7
+    assert full["loss"] == pytest.approx(s0["val"]["loss"], rel=1e-6)
+    assert full["total"]["rotation_crad"] == pytest.approx(s0["val"]["total"]["rotation_crad"], rel=1e-6)
+
+    config = replace(NO_DROPOUT, vo_train=replace(NO_DROPOUT.vo_train, batch_size=2 * B, log_every=1))
+    single = train(config, _pairs(2 * B, seed=21), val_data, tmp_path / "single", epochs=1, progress=False)
+    assert single["step"] == 1
+    single_model, _ = load_vo_checkpoint(tmp_path / "single" / "last.pt")
+    for (name, p), q in zip(single_model.named_parameters(), ddp_model.parameters()):
+        assert torch.allclose(p, q, rtol=0, atol=1e-6), name  # one Adam step of the same gradient
