@@ -173,6 +173,39 @@ def cmd_vo_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vo_train(args: argparse.Namespace) -> int:
+    from mapless.vo.data import OnlinePairDataset, PairShardDataset
+    from mapless.vo.train import train
+
+    config = _config(args)
+    if args.online:
+        train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
+    else:
+        train_data = PairShardDataset(args.data, "train", config=config, seed=args.seed)
+    val_data = PairShardDataset(args.data, "val", config=config, seed=args.seed, shuffle_buffer=1)
+    summary = train(config, train_data, val_data, args.out, epochs=args.epochs, resume=not args.restart,
+                    seed=args.seed, max_steps=args.max_steps)
+    print(json.dumps(summary, default=str))
+    return 0
+
+
+def cmd_vo_eval(args: argparse.Namespace) -> int:
+    from mapless.eval.runner import write_json
+    from mapless.vo.data import PairShardDataset
+    from mapless.vo.train import evaluate_vo, load_vo_checkpoint
+
+    model, config = load_vo_checkpoint(args.checkpoint)
+    data = PairShardDataset(args.data, args.split, config=config, shuffle_buffer=1)
+    result = {"checkpoint": args.checkpoint, "split": args.split, "preset": config.name,
+              "no_tta": evaluate_vo(model, data, tta=False)}
+    if args.tta:
+        result["tta"] = evaluate_vo(model, data, tta=True)
+    if args.json and args.json != "-":
+        write_json(result, args.json)
+    print(json.dumps(result, default=float))
+    return 0
+
+
 def cmd_bench_sim(args: argparse.Namespace) -> int:
     from mapless.eval.bench_sim import bench_sim
 
@@ -252,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .json.gz")
     p.set_defaults(func=cmd_episodes_generate)
 
-    vo = sub.add_parser("vo", help="visual odometry: pair data").add_subparsers(dest="vo_command", required=True)
+    vo = sub.add_parser("vo", help="visual odometry: pair data, training, evaluation").add_subparsers(dest="vo_command", required=True)
     p = vo.add_parser("collect", help="frame pairs along oracle trajectories, as tar shards + manifest (resumable)")
     common(p)
     p.add_argument("--split", default="train", choices=("train", "val", "test"))
@@ -261,6 +294,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="worker processes (0: in this process)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_collect)
+    p = vo.add_parser("train", help="train the VO model on collected pairs (resumes from OUT/last.pt)")
+    common(p)
+    p.add_argument("--data", default="outputs/vo_data", help="folder with train/ and val/ pair shards")
+    p.add_argument("--out", default="outputs/vo_train")
+    p.add_argument("--epochs", type=_positive_int, default=None)
+    p.add_argument("--max-steps", type=_positive_int, default=None, help="stop (checkpointed) after this many steps")
+    p.add_argument("--online", action="store_true", help="render fresh training pairs instead of reading shards")
+    p.add_argument("--online-pairs", type=_positive_int, default=100_000, help="online pairs per epoch")
+    p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_vo_train)
+    p = vo.add_parser("eval", help="per-action translation / rotation MAE of a VO checkpoint")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", default="outputs/vo_data")
+    p.add_argument("--split", default="val", choices=("train", "val", "test"))
+    p.add_argument("--tta", action="store_true", help="also with the paper's test-time ensembling")
+    p.add_argument("--json", default="-")
+    p.set_defaults(func=cmd_vo_eval)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON on stdout)").add_subparsers(
         dest="bench_command", required=True)

@@ -410,5 +410,9 @@ def test_two_process_ddp_matches_one_process_with_the_full_batch(tmp_path):
     single = train(config, _pairs(2 * B, seed=21), val_data, tmp_path / "single", epochs=1, progress=False)
     assert single["step"] == 1
     single_model, _ = load_vo_checkpoint(tmp_path / "single" / "last.pt")
+    # One Adam step moves each weight by lr g / (|g| + eps) (about lr = 1e-4): the same gradient gives the same
+    # step up to rounding, amplified where |g| is near eps = 1e-8 (seen: 4e-7); a half-batch gradient moves many
+    # weights by ~lr the other way. The strict 1e-6 equality is the gradient check above.
+    lr = config.vo_train.lr
     for (name, p), q in zip(single_model.named_parameters(), ddp_model.parameters()):
-        assert torch.allclose(p, q, rtol=0, atol=1e-6), name  # one Adam step of the same gradient
+        assert torch.allclose(p, q, rtol=0, atol=0.05 * lr), name

@@ -148,11 +148,14 @@ def _loader(data: Any, batch_size: int, collate: Any, num_workers: int, indices:
     """DataLoader over ``indices`` of map-style ``data`` (or over iterable ``data``), with its own generator so
     that making an iterator never draws from the global torch RNG."""
     generator = torch.Generator().manual_seed(seed)
+    # Spawned workers: a worker forked from a process with a GL context hangs (online data renders in workers).
+    context = {"multiprocessing_context": "spawn"} if num_workers > 0 else {}
     if _is_map_style(data):
         return DataLoader(data, batch_size=batch_size, sampler=indices, collate_fn=collate,
-                          num_workers=num_workers, generator=generator)
+                          num_workers=num_workers, generator=generator, **context)
     dataset = data if isinstance(data, IterableDataset) else _IterableView(data)
-    return DataLoader(dataset, batch_size=batch_size, collate_fn=collate, num_workers=num_workers, generator=generator)
+    return DataLoader(dataset, batch_size=batch_size, collate_fn=collate, num_workers=num_workers, generator=generator,
+                      **context)
 
 
 def epoch_indices(length: int, seed: int, epoch: int, rank: int, world_size: int) -> list[int]:
@@ -335,7 +338,7 @@ def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> 
     def walk(a: Any, b: Any, prefix: str) -> None:
         if isinstance(a, dict) and isinstance(b, dict):
             for key in sorted(set(a) | set(b)):
-                walk(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}{key}" if not prefix else f"{prefix}.{key}")
+                walk(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}.{key}" if prefix else key)
         elif prefix not in ignore and _plain(a) != _plain(b):
             out.append(f"{prefix}: {a!r} in the checkpoint, {b!r} now")
 
@@ -489,7 +492,8 @@ def train(
                     f"{'; ...' if len(diffs) > 4 else ''}); resume with its config or use another out_dir"
                 )
 
-        # Seeds: init, dropout and augmentation differ by rank; shuffling (epoch_indices) uses tc.seed on all.
+        # Seeds: the global torch / numpy / random RNGs (model init, dropout, data code) and the augmentation
+        # generator get seed + rank; shuffling (epoch_indices) uses tc.seed on every rank.
         torch.manual_seed(tc.seed + rank)
         np.random.seed(tc.seed + rank)
         random.seed(tc.seed + rank)
@@ -560,7 +564,7 @@ def train(
             }
 
         log("resume" if state is not None else "start", step=step, epoch=epoch, batches_done=batches_done,
-            world_size=world, seed=tc.seed, config=config.to_dict())
+            world_size=world, seed=tc.seed, exact=state is None or pending_rng is not None, config=config.to_dict())
         interrupted = max_steps is not None and step >= max_steps
         bar = tqdm(file=sys.stderr, disable=not (info.is_main and progress), unit="step", dynamic_ncols=True)
         running_loss, running_steps, running_time = torch.zeros((), device=device), 0, time.perf_counter()
