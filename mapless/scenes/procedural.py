@@ -250,7 +250,9 @@ def _connect(rooms: list[Room], rng: np.random.Generator, cfg: HouseConfig, t: f
         parent[find(i)] = find(j)
         wide = cfg.door_width_m[1] + (0.4 if office else 0.0)
         width = float(min(rng.uniform(cfg.door_width_m[0], wide), hi - lo - 2 * t - 0.1))
-        a = float(rng.uniform(lo + t + 0.05, hi - t - 0.05 - width))
+        # Same draw as rng.uniform(start, stop), safe when rounding makes stop fall a hair below start.
+        start = lo + t + 0.05
+        a = float(start + max(0.0, hi - t - 0.05 - width - start) * rng.random())
         door = Door(axis, coord, a, a + width)
         doors.append(door)
         rooms[i].doors.append(door)
