@@ -206,6 +206,11 @@ class RendererError(MaplessError):
     """No headless OpenGL context could be created (missing EGL / Mesa libraries)."""
 
 
+def has_gl_context() -> bool:
+    """Whether this process has created its GL context (a process that has must not fork workers that render)."""
+    return _CONTEXT is not None
+
+
 def gl_context() -> moderngl.Context:
     """This process's headless EGL context (created on first use)."""
     global _CONTEXT

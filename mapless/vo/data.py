@@ -888,7 +888,7 @@ class OnlinePairDataset(IterableDataset):
     def __iter__(self) -> Iterator[dict[str, Any]]:
         worker, workers = _worker()
         if get_worker_info() is not None:
-            if os.getpid() not in _ONLINE_PIDS and renderer._CONTEXT is not None:
+            if os.getpid() not in _ONLINE_PIDS and renderer.has_gl_context():
                 raise RuntimeError("OnlinePairDataset: this DataLoader worker inherited an OpenGL context from a "
                                    "forked parent and would hang; use multiprocessing_context='spawn' "
                                    "(mapless.vo.data.online_loader does)")
