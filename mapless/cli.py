@@ -215,6 +215,15 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_vo(args: argparse.Namespace) -> int:
+    from mapless.eval.bench_vo import bench_vo
+
+    result = bench_vo(preset=args.preset, data_dir=args.data, steps=args.steps, repeats=args.repeats,
+                      num_workers=args.workers)
+    print(json.dumps(result))
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as one line, like every other input error."""
 
@@ -323,6 +332,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--processes", type=_positive_int, default=2, help="vector env worker processes")
     p.add_argument("--envs-per-worker", type=_positive_int, default=2)
     p.set_defaults(func=cmd_bench_sim)
+    p = bench.add_parser("vo", help="VO training samples/s: static shards and online pipelines vs in-memory tensors")
+    common(p)
+    p.add_argument("--json", action="store_true", help="print the JSON result (always on; kept for scripts)")
+    p.add_argument("--data", default=None, help="folder with a collected train/ split (default: collect a temp one)")
+    p.add_argument("--steps", type=_positive_int, default=20, help="training steps per timed run")
+    p.add_argument("--repeats", type=_positive_int, default=3)
+    p.add_argument("--workers", type=int, default=2, help="DataLoader workers (static and online)")
+    p.set_defaults(func=cmd_bench_vo)
     return parser
 
 

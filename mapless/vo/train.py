@@ -143,7 +143,7 @@ class _IterableView(IterableDataset):
         return iter(self.data)
 
 
-def _loader(data: Any, batch_size: int, collate: Any, num_workers: int, indices: Sequence[int] | None,
+def make_loader(data: Any, batch_size: int, collate: Any, num_workers: int, indices: Sequence[int] | None,
             seed: int) -> DataLoader:
     """DataLoader over ``indices`` of map-style ``data`` (or over iterable ``data``), with its own generator so
     that making an iterator never draws from the global torch RNG."""
@@ -172,13 +172,13 @@ def _train_batches(data: Any, tc: Any, collate: Any, epoch: int, skip: int, rank
     loader_seed = tc.seed * 1_000_003 + epoch
     if _is_map_style(data):
         indices = epoch_indices(len(data), tc.seed, epoch, rank, world_size)
-        loader = _loader(data, tc.batch_size, collate, tc.num_workers, indices[skip * tc.batch_size:], loader_seed)
+        loader = make_loader(data, tc.batch_size, collate, tc.num_workers, indices[skip * tc.batch_size:], loader_seed)
         return iter(loader), math.ceil(len(indices) / tc.batch_size)
     if not isinstance(data, IterableDataset) and iter(data) is data:
         raise ValueError("VO training data is a one-shot iterator; pass a re-iterable (list, Dataset, IterableDataset)")
     if hasattr(data, "set_epoch"):
         data.set_epoch(epoch)
-    batches = iter(_loader(data, tc.batch_size, collate, tc.num_workers, None, loader_seed))
+    batches = iter(make_loader(data, tc.batch_size, collate, tc.num_workers, None, loader_seed))
     for _ in range(skip):
         if next(batches, None) is None:
             break
@@ -221,7 +221,7 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
     indices = range(rank, len(data), world) if _is_map_style(data) else None
     collate = partial(collate_pairs, modalities=config.modalities, size=(config.input_height, config.input_width))
-    loader = _loader(data, batch_size, collate, num_workers, indices, seed=0)
+    loader = make_loader(data, batch_size, collate, num_workers, indices, seed=0)
 
     def model_fn(frames_t: torch.Tensor, frames_t1: torch.Tensor, env_action: torch.Tensor) -> torch.Tensor:
         return module(torch.cat([frames_t, frames_t1], dim=1), vo_action(env_action))
