@@ -200,6 +200,20 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
               "no_tta": evaluate_vo(model, data, tta=False)}
     if args.tta:
         result["tta"] = evaluate_vo(model, data, tta=True)
+    if args.drift_episodes:
+        from mapless.task.episodes import generate_split_episodes
+        from mapless.vo.drift import plot_drift, vo_drift
+
+        episodes = generate_split_episodes(args.split, args.drift_episodes, config, seed=args.seed)
+        result["drift"] = {"no_tta": vo_drift(model, config, episodes, seed=args.seed, max_steps=args.drift_max_steps)}
+        if args.tta:
+            result["drift"]["tta"] = vo_drift(model, config, episodes, tta=True, seed=args.seed,
+                                              max_steps=args.drift_max_steps)
+        figures = args.figures if args.figures else (str(Path(args.json).with_suffix("")) + "_figures"
+                                                     if args.json and args.json != "-" else None)
+        if figures:
+            for name, drift in result["drift"].items():
+                plot_drift(drift, Path(figures) / f"vo_drift_{name}.png")
     if args.json and args.json != "-":
         write_json(result, args.json)
     print(json.dumps(result, default=float))
@@ -320,6 +334,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--tta", action="store_true", help="also with the paper's test-time ensembling")
     p.add_argument("--json", default="-")
+    p.add_argument("--drift-episodes", type=int, default=0,
+                   help="also measure pose drift along this many planner episodes of --split (0 = off)")
+    p.add_argument("--drift-max-steps", type=_positive_int, default=None, help="cap on env steps per drift episode")
+    p.add_argument("--seed", type=int, default=0, help="seed of drift episodes (generation and env resets)")
+    p.add_argument("--figures", default=None, help="folder for drift plots (default: next to --json)")
     p.set_defaults(func=cmd_vo_eval)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON on stdout)").add_subparsers(
