@@ -202,7 +202,8 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
         result["tta"] = evaluate_vo(model, data, tta=True)
     if args.drift_episodes:
         from mapless.task.episodes import generate_split_episodes
-        from mapless.vo.drift import plot_drift, vo_drift
+        from mapless.eval.figures import plot_drift
+        from mapless.vo.drift import vo_drift
 
         episodes = generate_split_episodes(args.split, args.drift_episodes, config, seed=args.seed)
         result["drift"] = {"no_tta": vo_drift(model, config, episodes, seed=args.seed, max_steps=args.drift_max_steps)}
@@ -308,7 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .json.gz")
     p.set_defaults(func=cmd_episodes_generate)
 
-    vo = sub.add_parser("vo", help="visual odometry: pair data, training, evaluation").add_subparsers(dest="vo_command", required=True)
+    vo = sub.add_parser("vo", help="visual odometry: pair data, training, evaluation").add_subparsers(
+        dest="vo_command", required=True)
     p = vo.add_parser("collect", help="frame pairs along oracle trajectories, as tar shards + manifest (resumable)")
     common(p)
     p.add_argument("--split", default="train", choices=("train", "val", "test"))

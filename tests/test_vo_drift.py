@@ -10,7 +10,8 @@ import torch
 
 from mapless.config import TINY
 from mapless.task.episodes import generate_split_episodes
-from mapless.vo.drift import plot_drift, vo_drift
+from mapless.eval.figures import plot_drift
+from mapless.vo.drift import vo_drift
 from mapless.vo.model import VOModel
 
 MAX_STEPS = 12

@@ -114,3 +114,18 @@ def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str 
     tmp = path.with_name(path.name + ".tmp.gif")
     frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     os.replace(tmp, path)
+
+
+def plot_drift(result: dict, path: str | Path) -> None:
+    """Mean VO position error vs step with the 25-75 % band over running episodes (``mapless.vo.drift.vo_drift``
+    output)."""
+    curve = result["position_error_m"]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.fill_between(curve["step"], curve["p25"], curve["p75"], alpha=0.3, label="25-75 %")
+    ax.plot(curve["step"], curve["mean"], label="mean")
+    ax.set_xlabel("VO steps")
+    ax.set_ylabel("position error (m)")
+    ax.set_title(f"VO drift over {result['num_episodes']} episodes" + (" (TTA)" if result.get("tta") else ""))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    _save(fig, path)

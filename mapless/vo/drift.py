@@ -15,7 +15,6 @@ Episode i runs with ``reset(seed=seed + i)``, so a seed replays the trajectories
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -162,29 +161,3 @@ def vo_drift(
         },
     }
 
-
-def plot_drift(result: Mapping[str, Any], path: str | Path) -> None:
-    """Mean position error vs VO step with the 25-75 % band over running episodes; PNG written atomically.
-
-    (Saved here rather than with ``mapless.eval.figures._save``: vo must not import the later eval stage.)
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    curve = result["position_error_m"]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.fill_between(curve["step"], curve["p25"], curve["p75"], alpha=0.3, label="25-75 %")
-    ax.plot(curve["step"], curve["mean"], label="mean")
-    ax.set_xlabel("VO steps")
-    ax.set_ylabel("position error (m)")
-    ax.set_title(f"VO drift over {result['num_episodes']} episodes" + (" (TTA)" if result.get("tta") else ""))
-    ax.grid(alpha=0.3)
-    ax.legend()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
