@@ -58,11 +58,28 @@ def cmd_eval(args: argparse.Namespace) -> int:
     config = _config(args)
     episodes, source = _episodes(args, config)
     oracle = args.agent in ("oracle", "planner")
+    policy = None
+    if args.agent == "gt-policy":
+        from mapless.policy.train import load_policy_checkpoint
+
+        if not args.checkpoint:
+            raise MaplessError("--agent gt-policy needs --checkpoint (a policy checkpoint)")
+        policy, policy_config = load_policy_checkpoint(args.checkpoint)
+        if policy_config.camera != config.camera:
+            raise MaplessError(f"{args.checkpoint}: trained for preset {policy_config.name!r} "
+                               f"({policy_config.camera.width}x{policy_config.camera.height}), evaluating "
+                               f"{config.name!r} ({config.camera.width}x{config.camera.height}); pass --preset "
+                               f"{policy_config.name}")
     env = PointNavEnv(config, episodes, scenes_dir=args.scenes_dir, sensors=not oracle, source=source)
     if args.agent == "oracle":
         agent = ShortestPathFollower(env)
-    else:
+    elif args.agent == "planner":
         agent = HeuristicPlanner(env)
+    else:
+        from mapless.agent import GroundTruthEgomotion, PolicyAgent
+
+        agent = PolicyAgent(policy, config, GroundTruthEgomotion(env), deterministic=not args.sample,
+                            seed=args.seed)
     figures = args.figures if args.figures else (str(Path(args.json).with_suffix("")) + "_figures" if args.json
                                                  and args.json != "-" else None)
     result = evaluate(env, agent, agent_name=args.agent, seed=args.seed, figures_dir=figures)
@@ -107,6 +124,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
     write_episode_gif(rgb, depth, out / "episode_000_rgbd.gif")
     print(f"wrote {out / 'result.json'}, {len(result['figures'])} figures in {out / 'figures'} and "
           f"{out / 'episode_000_rgbd.gif'} (noisy RGB | depth)", file=sys.stderr)
+    return 0
+
+
+def cmd_policy_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from mapless.policy.train import train_policy
+    from mapless.task.episodes import generate_split_episodes, load_episodes, save_episodes
+
+    config = _config(args)
+    overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed}
+    config = replace(config, policy_train=replace(config.policy_train,
+                                                  **{k: v for k, v in overrides.items() if v is not None}))
+    path = Path(args.episodes_file) if args.episodes_file else None
+    if path is not None and path.exists():
+        episodes = load_episodes(path)
+    else:
+        print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes", file=sys.stderr)
+        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config)
+        if path is not None:
+            save_episodes(episodes, path)
+    summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
+                           max_updates=args.max_updates, scenes_dir=args.scenes_dir)
+    print(json.dumps(summary, default=str))
+    return 0
+
+
+def cmd_policy_export(args: argparse.Namespace) -> int:
+    from mapless.policy.train import export_weights
+
+    out = export_weights(args.checkpoint, args.out)
+    print(json.dumps({"out": str(out), "bytes": out.stat().st_size}))
     return 0
 
 
@@ -271,12 +320,35 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate an agent on an episode set")
     common(p)
     episode_source(p)
-    p.add_argument("--agent", required=True, choices=("oracle", "planner"),
-                   help="oracle: shortest-path follower; planner: the paper's heuristic planner (both GT)")
+    p.add_argument("--agent", required=True, choices=("oracle", "planner", "gt-policy"),
+                   help="oracle: shortest-path follower; planner: the paper's heuristic planner (both GT); "
+                        "gt-policy: a trained policy with ground-truth egomotion (--checkpoint)")
+    p.add_argument("--checkpoint", default=None, help="policy checkpoint of --agent gt-policy")
+    p.add_argument("--sample", action="store_true", help="sample the policy's actions instead of the argmax")
     p.add_argument("--json", default="-", help="result JSON path ('-' = stdout)")
     p.add_argument("--figures", default=None, help="folder for top-down maps (default: next to --json)")
     p.add_argument("--seed", type=int, default=0, help="episode i runs with seed + i")
     p.set_defaults(func=cmd_eval)
+
+    policy = sub.add_parser("policy", help="navigation policy (GT localization)").add_subparsers(
+        dest="policy_command", required=True)
+    p = policy.add_parser("train", help="bc / dagger / ppo stage of the policy (resumable, torchrun-able)")
+    common(p)
+    p.add_argument("--stage", required=True, choices=("bc", "dagger", "ppo"))
+    p.add_argument("--out", required=True, help="folder of this stage's last.pt, log.jsonl, tb/")
+    p.add_argument("--init", default=None, help="start from this policy checkpoint's weights (a previous stage)")
+    p.add_argument("--steps", type=_positive_int, default=None, help="env steps of the stage (default: preset)")
+    p.add_argument("--episodes-file", default=None,
+                   help="training episodes .json.gz (read if it exists, else generated and written there)")
+    p.add_argument("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file")
+    p.add_argument("--max-updates", type=_positive_int, default=None, help="stop (checkpointed) after this many")
+    p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
+    p.add_argument("--seed", type=int, default=None)
+    p.set_defaults(func=cmd_policy_train)
+    p = policy.add_parser("export", help="write a weights-only copy of a policy checkpoint (to ship)")
+    p.add_argument("checkpoint")
+    p.add_argument("out")
+    p.set_defaults(func=cmd_policy_export)
 
     scenes = sub.add_parser("scenes", help="procedural houses and mesh scenes").add_subparsers(
         dest="scenes_command", required=True)

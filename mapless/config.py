@@ -365,6 +365,146 @@ class VODataConfig:
 
 
 @dataclass(frozen=True)
+class PolicyModelConfig:
+    """The navigation policy network (DESIGN.md "Navigation policy"; HABITAT_FACTS section 5e, HL
+    ``PointNavResNetPolicy``): depth (or RGB-D) ResNet encoder, compression conv, visual FC, goal and previous-action
+    embeddings, a multi-layer LSTM and actor / critic heads. Defaults are habitat's ResNet-50 / LSTM 2x512."""
+
+    encoder: str = "resnet50"
+    """'resnet50', 'resnet18' (habitat's blocks) or 'small' (BasicBlock [1, 1, 1, 1], the cpu policy)."""
+    base_planes: int = 32
+    """Stem width; 32 is habitat's half width; GroupNorm with base_planes // 2 groups."""
+    modalities: str = "depth"
+    """Visual input: 'depth' (habitat's DD-PPO PointNav policy) or 'rgbd' (rgb / 255 and depth on channels)."""
+    resize_shortest_edge: int = 256
+    """Frames are resized (area interpolation) so their shorter side has this many pixels (HL ResizeShortestEdge)."""
+    center_crop: tuple[int, int] | None = (256, 256)
+    """(height, width) centre crop after the resize (HL CenterCropper); None keeps the whole resized frame."""
+    avg_pool: int = 2
+    """Average-pooling factor before the encoder (habitat: 2, so 256 -> 128); 1 disables it."""
+    hidden_size: int = 512
+    """Width of the visual FC output (habitat: 512)."""
+    goal_embedding_dim: int = 32
+    """Linear(3, dim) on the polar goal (rho, cos phi, sin phi) (habitat's ``tgt_embeding``)."""
+    action_embedding_dim: int = 32
+    """nn.Embedding(5, dim) on the previous action + 1 (0 = episode start)."""
+    rnn_hidden: int = 512
+    """LSTM hidden size (habitat: 512)."""
+    rnn_layers: int = 2
+    """LSTM layers (habitat: 2)."""
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ("resnet50", "resnet18", "small"):
+            raise ValueError(f"unknown policy encoder {self.encoder!r}; expected 'resnet50', 'resnet18' or 'small'")
+        if self.modalities not in ("depth", "rgbd"):
+            raise ValueError(f"unknown policy modalities {self.modalities!r}; expected 'depth' or 'rgbd'")
+        if self.base_planes < 2 or self.base_planes % 2:
+            raise ValueError(f"policy base_planes={self.base_planes} must be even and >= 2")
+        if self.resize_shortest_edge < 8 or self.avg_pool < 1:
+            raise ValueError("policy resize_shortest_edge must be >= 8 and avg_pool >= 1")
+        if self.center_crop is not None and (len(self.center_crop) != 2 or min(self.center_crop) < 8):
+            raise ValueError(f"policy center_crop={self.center_crop} must be None or (height, width) >= 8")
+        if min(self.hidden_size, self.goal_embedding_dim, self.action_embedding_dim, self.rnn_hidden,
+               self.rnn_layers) < 1:
+            raise ValueError("policy hidden_size, embedding dims, rnn_hidden and rnn_layers must be >= 1")
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of the visual input: 1 (depth) or 4 (rgb + depth)."""
+        return 1 if self.modalities == "depth" else 4
+
+    def input_size(self, height: int, width: int) -> tuple[int, int]:
+        """(h, w) the encoder sees for camera frames of (height, width): resize, crop, pool."""
+        scale = self.resize_shortest_edge / min(height, width)
+        h, w = int(height * scale), int(width * scale)
+        if self.center_crop is not None:
+            h, w = min(h, self.center_crop[0]), min(w, self.center_crop[1])
+        return h // self.avg_pool, w // self.avg_pool
+
+
+@dataclass(frozen=True)
+class PolicyTrainConfig:
+    """Policy training (``mapless.policy.train``): imitation warm start (behaviour cloning, DAgger) of the oracle,
+    then PPO / DD-PPO with habitat's hyper-parameters (HABITAT_FACTS section 5a/5c, HL-2021 ddppo_pointnav.yaml)."""
+
+    num_envs: int = 4
+    """Environments per rank (HL: NUM_ENVIRONMENTS 4)."""
+    envs_per_worker: int = 1
+    """Environments hosted by each vector-env worker process."""
+    rollout_steps: int = 128
+    """Steps per environment per update (HL-2021: num_steps 128)."""
+    ppo_epochs: int = 2
+    """Passes over each rollout (HL: ppo_epoch 2)."""
+    num_mini_batches: int = 2
+    """Mini-batches per pass, split over environments so every sequence stays whole (HL: 2)."""
+    lr: float = 2.5e-4
+    """Adam learning rate of PPO (HL: 2.5e-4)."""
+    adam_eps: float = 1e-5
+    """Adam epsilon (HL: 1e-5)."""
+    clip: float = 0.2
+    """PPO ratio clip and value clip (HL: clip_param 0.2)."""
+    value_coef: float = 0.5
+    """Weight of the value loss (HL: 0.5)."""
+    entropy_coef: float = 0.01
+    """Weight of the entropy bonus (HL: 0.01)."""
+    max_grad_norm: float = 0.2
+    """Gradient-norm clip (HL DD-PPO: 0.2)."""
+    gamma: float = 0.99
+    """Discount (HL: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (HL: tau 0.95)."""
+    normalize_advantage: bool = False
+    """Normalise advantages per mini-batch (HL DD-PPO: False)."""
+    sync_frac: float = 0.6
+    """DD-PPO pre-emption: once this fraction of ranks has finished its rollout, the others stop theirs early
+    (but never before a quarter of rollout_steps) (HL: sync_frac 0.6)."""
+    expert: str = "planner"
+    """Oracle imitated in the warm start: 'planner' (HeuristicPlanner) or 'follower' (ShortestPathFollower)."""
+    il_lr: float = 5e-4
+    """Adam learning rate of the imitation stages (not from the paper: the warm start is mapless's addition)."""
+    il_epochs: int = 2
+    """Passes over the imitation buffer per update."""
+    il_buffer_rollouts: int = 4
+    """Imitation trains on the last this-many rollouts (DAgger's aggregation, bounded)."""
+    dagger_beta_start: float = 1.0
+    """DAgger: probability of executing the expert's action at the start of the dagger stage..."""
+    dagger_beta_end: float = 0.0
+    """...decaying linearly to this at the end of the stage (bc executes the expert always)."""
+    il_value_loss: bool = True
+    """Also fit the critic to GAE returns during imitation, so PPO starts with a trained critic."""
+    bc_steps: int = 200_000
+    """Environment steps (all ranks) of the bc stage."""
+    dagger_steps: int = 1_000_000
+    """Environment steps of the dagger stage."""
+    ppo_steps: int = 2_000_000
+    """Environment steps of the ppo stage (the paper: 2.5e9 on 64 GPUs)."""
+    train_episodes: int = 10_000
+    """Training episodes generated over the train houses (10 per house)."""
+    checkpoint_every: int = 20
+    """Write ``last.pt`` every this many updates (and at the end of a stage)."""
+    log_every: int = 1
+    """Log every this many updates."""
+    seed: int = 0
+    """Base seed: model init, environment seeds (+ rank) and action sampling."""
+
+    def __post_init__(self) -> None:
+        if min(self.num_envs, self.envs_per_worker, self.rollout_steps, self.ppo_epochs, self.num_mini_batches,
+               self.il_epochs, self.il_buffer_rollouts, self.checkpoint_every, self.log_every,
+               self.train_episodes) < 1:
+            raise ValueError("policy training counts (num_envs, rollout_steps, epochs, ...) must be >= 1")
+        if self.num_mini_batches > self.num_envs:
+            raise ValueError(f"num_mini_batches={self.num_mini_batches} > num_envs={self.num_envs}")
+        if self.expert not in ("planner", "follower"):
+            raise ValueError(f"unknown expert {self.expert!r}; expected 'planner' or 'follower'")
+        if not (0 <= self.dagger_beta_end <= 1 and 0 <= self.dagger_beta_start <= 1 and 0 < self.sync_frac <= 1):
+            raise ValueError("dagger betas must lie in [0, 1] and sync_frac in (0, 1]")
+        if min(self.lr, self.il_lr, self.clip, self.max_grad_norm, self.adam_eps) <= 0:
+            raise ValueError("policy lr, il_lr, clip, max_grad_norm and adam_eps must be > 0")
+        if min(self.bc_steps, self.dagger_steps, self.ppo_steps) < 0:
+            raise ValueError("policy stage step budgets must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     """One whole mapless configuration; presets below, variants by ``dataclasses.replace``."""
 
@@ -382,6 +522,8 @@ class Config:
     vo: VOModelConfig = field(default_factory=VOModelConfig)
     vo_train: VOTrainConfig = field(default_factory=VOTrainConfig)
     vo_data: VODataConfig = field(default_factory=VODataConfig)
+    policy: PolicyModelConfig = field(default_factory=PolicyModelConfig)
+    policy_train: PolicyTrainConfig = field(default_factory=PolicyTrainConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable) of every field."""
@@ -395,9 +537,14 @@ CPU = Config(
     name="cpu",
     camera=CameraConfig(width=160, height=90),
     vo=VOModelConfig(encoder="resnet18", input_height=90, input_width=160),
+    policy=PolicyModelConfig(encoder="small", base_planes=8, resize_shortest_edge=64, center_crop=None, avg_pool=1,
+                             hidden_size=256, rnn_hidden=256),
+    policy_train=PolicyTrainConfig(num_envs=6, envs_per_worker=3, rollout_steps=64, num_mini_batches=2,
+                                   il_epochs=1, il_buffer_rollouts=2),
 )
 """Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size (VO: half-width
-ResNet-18 on the frames at camera size)."""
+ResNet-18 on the frames at camera size; policy: depth at 113x64, the whole 16:9 frame, a small ResNet and
+LSTM 2x256)."""
 
 TINY = Config(
     name="tiny",
@@ -407,6 +554,10 @@ TINY = Config(
         encoder="tiny", base_planes=8, input_height=64, input_width=64, fc_width=64, compression_channels=32
     ),
     vo_data=VODataConfig(pairs_per_shard=20, train_scenes=20, val_scenes=5, episodes_per_house=2),
+    policy=PolicyModelConfig(encoder="small", base_planes=8, resize_shortest_edge=32, center_crop=None, avg_pool=1,
+                             hidden_size=32, goal_embedding_dim=8, action_embedding_dim=8, rnn_hidden=32),
+    policy_train=PolicyTrainConfig(num_envs=2, envs_per_worker=2, rollout_steps=16, num_mini_batches=2,
+                                   train_episodes=20, bc_steps=64, dagger_steps=64, ppo_steps=64),
 )
 """Seconds-long tests: 64x64 frames, small houses and a ResNet-tiny VO."""
 

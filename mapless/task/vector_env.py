@@ -31,6 +31,10 @@ context creation) before their env creates a renderer. A worker exception, a wor
 not answer within ``timeout_s`` raises ``RuntimeError`` in the parent naming the worker; the vector env is then
 closed. ``close()`` (also run on garbage collection and at interpreter exit) stops the workers and unlinks the
 shared memory.
+
+**Expert labels**: with ``expert='planner'`` or ``'follower'`` each worker runs that oracle beside each env on the
+ground-truth state and puts its action for the returned observation in ``infos[i]["expert_action"]`` (after an
+autoreset: for the new episode's first observation), for behaviour cloning and DAgger.
 """
 
 from __future__ import annotations
@@ -54,6 +58,11 @@ from gymnasium.vector.utils import batch_space
 from mapless.config import Config
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode
+from mapless.task.oracles import HeuristicPlanner, ShortestPathFollower
+
+EXPERTS = {"planner": HeuristicPlanner, "follower": ShortestPathFollower}
+"""Oracles a worker can run beside each env (``expert=``): their action for the returned observation goes into
+``infos[i]["expert_action"]`` (imitation learning labels)."""
 
 _SHUTDOWN_JOIN_S = 5.0
 """How long ``close`` waits for a worker to exit on its own before terminating it."""
@@ -75,6 +84,7 @@ class VectorPointNavEnv:
         timeout_s: float = 120.0,
         envs_per_worker: int = 1,
         spin_wait_s: float = 0.003,
+        expert: str | None = None,
     ) -> None:
         if not episode_shards:
             raise ValueError("VectorPointNavEnv needs at least one episode shard")
@@ -85,6 +95,8 @@ class VectorPointNavEnv:
             raise ValueError(f"lp_num_threads={lp_num_threads} < 0")
         if envs_per_worker < 1:
             raise ValueError(f"envs_per_worker={envs_per_worker} < 1")
+        if expert not in (None, *EXPERTS):
+            raise ValueError(f"unknown expert {expert!r}; expected None or one of {', '.join(EXPERTS)}")
         self.num_envs = len(episode_shards)
         self.envs_per_worker = envs_per_worker
         self._groups = [list(range(start, min(start + envs_per_worker, self.num_envs)))
@@ -108,7 +120,7 @@ class VectorPointNavEnv:
             proc = ctx.Process(
                 target=_worker,
                 args=(w, group, config, [list(episode_shards[i]) for i in group], sensors, lp_num_threads,
-                      scenes_dir, spin_wait_s, child_conn),
+                      scenes_dir, spin_wait_s, expert, child_conn),
                 name=f"VectorPointNavEnv-worker-{w}",
                 daemon=True,
             )
@@ -273,6 +285,7 @@ def _worker(
     lp_num_threads: int | None,
     scenes_dir: str | Path | None,
     spin_wait_s: float,
+    expert: str | None,
     conn: Connection,
 ) -> None:
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
@@ -290,6 +303,7 @@ def _worker(
             for i, shard in zip(env_indices, shards):
                 envs.append(PointNavEnv(config, shard, scenes_dir=scenes_dir, sensors=sensors,
                                         source=f"vector env shard {i}"))
+            experts = [EXPERTS[expert](env) for env in envs] if expert is not None else [None] * len(envs)
             conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
         except Exception as err:  # forwarded to the parent, which raises it
             envs.clear()
@@ -314,20 +328,24 @@ def _worker(
                     conn.send(("ok", None))
                 elif command == "reset":
                     infos = []
-                    for env, row, seed in zip(envs, rows, data):
+                    for env, row, seed, oracle in zip(envs, rows, data, experts):
                         obs, info = env.reset(seed=seed)
                         _write(row, obs)
+                        if oracle is not None:
+                            info["expert_action"] = oracle.act(obs)
                         infos.append(info)
                     conn.send(("ok", infos))
                 elif command == "step":
                     results = []
-                    for env, row, action in zip(envs, rows, data):
+                    for env, row, action, oracle in zip(envs, rows, data, experts):
                         obs, reward, terminated, truncated, info = env.step(action)
                         if terminated or truncated:
                             final_info = info
                             obs, info = env.reset()
                             info["final_info"] = final_info
                         _write(row, obs)
+                        if oracle is not None:
+                            info["expert_action"] = oracle.act(obs)
                         results.append((reward, terminated, truncated, info))
                     conn.send(("ok", results))
                 else:

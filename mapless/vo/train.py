@@ -43,13 +43,11 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
-import pickle
 import random
 import sys
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -64,8 +62,17 @@ from torch.utils.data import DataLoader, DistributedSampler, IterableDataset
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from mapless.checkpoint import (
+    CheckpointError,
+    config_differences,
+    json_safe,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from mapless.config import Config, config_from_dict
-from mapless.errors import MaplessError
+from mapless.distributed import mean_over_ranks, setup_distributed
 from mapless.sim.actuation_noise import MOVE_FORWARD
 from mapless.vo.augment import PairBatch, random_augment, tta_predict
 from mapless.vo.model import VOModel, stack_pair, vo_action
@@ -79,13 +86,12 @@ ACTION_NAMES = ("forward", "left", "right")
 RESUMABLE_FIELDS = ("epochs", "patience", "min_delta", "val_tta", "checkpoint_every", "log_every", "num_workers")
 """``VOTrainConfig`` fields a resume may change: they bound, stop or report the run but do not alter its steps."""
 
+OTHER_STAGES = ("policy", "policy_train")
+"""Config sections of other stages: a VO checkpoint's resume ignores them."""
+
 _REQUIRED_KEYS = ("model", "optimizer", "config", "epoch", "batches_done", "step", "best_val_loss", "rng")
 
 _MODALITY_SENSORS = {"rgbd": ("rgb", "depth"), "depth": ("depth",), "rgb": ("rgb",)}
-
-
-class CheckpointError(MaplessError):
-    """A VO checkpoint that cannot be read, is not one, or does not belong to the run resuming from it."""
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -266,38 +272,10 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
 # Checkpoints
 
 
-def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """Write ``state`` to ``path`` atomically: a crash leaves the old file or the new one, never a truncated one."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The state dict of a VO checkpoint, loaded on CPU with ``weights_only=True`` (tensors and plain containers
     only: a file with pickled objects or code is refused). Raises CheckpointError naming the file."""
-    path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except OSError as err:
-        raise CheckpointError(f"{path}: cannot read checkpoint: {err.strerror or err}") from err
-    except pickle.UnpicklingError as err:
-        raise CheckpointError(
-            f"{path}: not a weights-only checkpoint (it holds pickled objects or code, or is corrupt); refusing it"
-        ) from err
-    except (RuntimeError, EOFError, KeyError, ValueError) as err:
-        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({reason})") from err
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"{path}: not a mapless VO checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
-    missing = [key for key in _REQUIRED_KEYS if key not in state]
-    if missing:
-        raise CheckpointError(f"{path}: VO checkpoint lacks {', '.join(missing)}")
-    return state
+    return load_checkpoint(path, CHECKPOINT_FORMAT, _REQUIRED_KEYS, "VO", CheckpointError)
 
 
 def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
@@ -320,113 +298,10 @@ def _load_weights(model: nn.Module, state: dict[str, Any], path: Path) -> None:
         raise CheckpointError(f"{path}: weights do not fit the config's VO model: {str(err).splitlines()[0]}") from err
 
 
-def _plain(value: Any) -> Any:
-    """Tuples as lists, recursively, so configs from ``asdict`` and from ``torch.load`` compare alike."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
-
-
-def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
-    """Config entries that differ between a checkpoint and the run resuming it ('vo.encoder: ...'), ignoring the
-    ``RESUMABLE_FIELDS`` of ``vo_train``."""
-    ignore = {f"vo_train.{name}" for name in RESUMABLE_FIELDS}
-    out: list[str] = []
-
-    def walk(a: Any, b: Any, prefix: str) -> None:
-        if isinstance(a, dict) and isinstance(b, dict):
-            for key in sorted(set(a) | set(b)):
-                walk(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}.{key}" if prefix else key)
-        elif prefix not in ignore and _plain(a) != _plain(b):
-            out.append(f"{prefix}: {a!r} in the checkpoint, {b!r} now")
-
-    walk(dict(saved), dict(current), "")
-    return out
-
-
-def _rng_state(aug_rng: torch.Generator) -> dict[str, Any]:
-    """This process's RNG states in weights-only-loadable form."""
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    version, internal, gauss = random.getstate()
-    return {
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)],
-        "python": [version, list(internal), gauss],
-        "augment": aug_rng.get_state(),
-    }
-
-
-def _set_rng_state(state: Mapping[str, Any], aug_rng: torch.Generator) -> None:
-    torch.set_rng_state(state["torch"])
-    if torch.cuda.is_available() and state["cuda"]:
-        torch.cuda.set_rng_state_all(state["cuda"])
-    kind, keys, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    aug_rng.set_state(state["augment"])
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Distributed set-up
-
-
-@dataclass(frozen=True)
-class DistInfo:
-    """Where this process sits in the (torchrun) job."""
-
-    rank: int
-    local_rank: int
-    world_size: int
-    device: torch.device
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def setup_distributed(device: str | torch.device | None = None) -> tuple[DistInfo, bool]:
-    """Read torchrun's RANK / LOCAL_RANK / WORLD_SIZE and join the process group (nccl on CUDA, gloo on CPU) when
-    WORLD_SIZE > 1; a group the caller already made is reused. Returns the info and whether this call made the
-    group (then the caller destroys it). ``device`` defaults to ``cuda:LOCAL_RANK`` if CUDA is available, else CPU.
-    """
-    local_rank = int(os.environ.get("LOCAL_RANK", 0))
-    if device is None:
-        device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
-    device = torch.device(device)
-    if dist.is_available() and dist.is_initialized():
-        return DistInfo(dist.get_rank(), local_rank, dist.get_world_size(), device), False
-    world = int(os.environ.get("WORLD_SIZE", 1))
-    rank = int(os.environ.get("RANK", 0))
-    created = False
-    if world > 1:
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        created = True
-    return DistInfo(rank, local_rank, world, device), created
-
-
-def _mean_over_ranks(value: torch.Tensor, world_size: int) -> float:
-    if world_size > 1:
-        value = value.clone()
-        dist.all_reduce(value)
-        value /= world_size
-    return value.item()
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN / inf -> None, recursively, so log lines are strict JSON."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+def config_differences_vo(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
+    """Config entries that differ between a checkpoint and the run resuming it, ignoring the ``RESUMABLE_FIELDS``
+    of ``vo_train`` and the sections VO training does not read (the policy's)."""
+    return config_differences(saved, current, [f"vo_train.{name}" for name in RESUMABLE_FIELDS] + list(OTHER_STAGES))
 
 
 def _scalars(prefix: str, metrics: Mapping[str, Any]) -> Iterator[tuple[str, float]]:
@@ -485,7 +360,7 @@ def train(
         state = None
         if resume and last_path.exists():
             state = read_checkpoint(last_path)
-            diffs = config_differences(state["config"], config.to_dict())
+            diffs = config_differences_vo(state["config"], config.to_dict())
             if diffs:
                 raise CheckpointError(
                     f"{last_path}: written by another configuration ({'; '.join(diffs[:4])}"
@@ -536,15 +411,15 @@ def train(
 
         def log(event: str, **fields: Any) -> None:
             if log_file is not None:
-                log_file.write(json.dumps(_json_safe({"event": event, "time": time.time(), **fields})) + "\n")
+                log_file.write(json.dumps(json_safe({"event": event, "time": time.time(), **fields})) + "\n")
                 log_file.flush()
 
         def snapshot() -> dict[str, Any]:
             """The checkpoint of this moment; a collective under DDP (every rank's RNG states go to rank 0)."""
-            rng = [_rng_state(aug_rng)]
+            rng = [rng_state({"augment": aug_rng})]
             if world > 1:
                 rng = [None] * world
-                dist.all_gather_object(rng, _rng_state(aug_rng))
+                dist.all_gather_object(rng, rng_state({"augment": aug_rng}))
             return {
                 "format": CHECKPOINT_FORMAT,
                 "model": model.state_dict(),
@@ -573,7 +448,7 @@ def train(
             ddp_model.train()
             batches, n_batches = _train_batches(train_data, tc, collate, epoch, batches_done, rank, world)
             if pending_rng is not None:
-                _set_rng_state(pending_rng, aug_rng)
+                set_rng_state(pending_rng, {"augment": aug_rng})
                 pending_rng = None
             bar.reset(total=n_batches)
             bar.update(batches_done)
@@ -595,7 +470,7 @@ def train(
                 bar.update()
 
                 if step % tc.log_every == 0:
-                    mean_loss = _mean_over_ranks(running_loss / running_steps, world)
+                    mean_loss = mean_over_ranks(running_loss / running_steps, world)
                     rate = running_steps * tc.batch_size * world / (time.perf_counter() - running_time)
                     log("train", step=step, epoch=epoch, loss=mean_loss, pairs_per_s=rate)
                     if writer is not None:
@@ -656,7 +531,7 @@ def train(
             "config": config.to_dict(),
         }
         log("end", **{k: v for k, v in summary.items() if k not in ("history", "config")})
-        return _json_safe(summary)
+        return json_safe(summary)
     finally:
         if writer is not None:
             writer.close()

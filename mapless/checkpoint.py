@@ -1,0 +1,129 @@
+"""Checkpoint files shared by the training stages (VO, policy): atomic writes, weights-only reads, RNG states and
+config comparison.
+
+A checkpoint is a plain dict of tensors and containers with a ``format`` string naming its kind. It is written to
+``path.tmp``, fsynced and renamed over ``path``, so a crash leaves the old file or the new one, never a truncated
+one; it is read on CPU with ``torch.load(weights_only=True)``, so a file holding pickled objects or code is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import random
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mapless.errors import MaplessError
+
+
+class CheckpointError(MaplessError):
+    """A checkpoint that cannot be read, is not of the expected kind, or does not belong to the run using it."""
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write ``state`` to ``path`` atomically (tmp + fsync + ``os.replace``)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: str,
+                    error: type[CheckpointError] = CheckpointError) -> dict[str, Any]:
+    """The state dict at ``path``, loaded on CPU with ``weights_only=True``; raises ``error`` naming the file when it
+    cannot be read, holds pickled code, is corrupt or truncated, is not of format ``fmt`` or lacks ``required``
+    keys. ``kind`` names the checkpoint in messages ('VO', 'policy')."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except OSError as err:
+        raise error(f"{path}: cannot read checkpoint: {err.strerror or err}") from err
+    except pickle.UnpicklingError as err:
+        raise error(
+            f"{path}: not a weights-only checkpoint (it holds pickled objects or code, or is corrupt); refusing it"
+        ) from err
+    except (RuntimeError, EOFError, KeyError, ValueError) as err:
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise error(f"{path}: corrupt or truncated checkpoint ({reason})") from err
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise error(f"{path}: not a mapless {kind} checkpoint (format {found!r}, expected {fmt!r})")
+    missing = [key for key in required if key not in state]
+    if missing:
+        raise error(f"{path}: {kind} checkpoint lacks {', '.join(missing)}")
+    return state
+
+
+def plain(value: Any) -> Any:
+    """Tuples as lists, recursively, so configs from ``asdict`` and from ``torch.load`` compare alike."""
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    return value
+
+
+def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any], ignore: Iterable[str] = ()) -> list[str]:
+    """Config entries that differ between a checkpoint and the run using it ('vo.encoder: ...'), skipping the
+    dotted names in ``ignore`` and everything under them ('vo_train.epochs', 'policy')."""
+    ignore = tuple(ignore)
+    out: list[str] = []
+
+    def walk(a: Any, b: Any, prefix: str) -> None:
+        if any(prefix == i for i in ignore):
+            return
+        if isinstance(a, dict) and isinstance(b, dict):
+            for key in sorted(set(a) | set(b)):
+                walk(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}.{key}" if prefix else key)
+        elif plain(a) != plain(b) and not any(prefix == i or prefix.startswith(i + ".") for i in ignore):
+            out.append(f"{prefix}: {a!r} in the checkpoint, {b!r} now")
+
+    walk(dict(saved), dict(current), "")
+    return out
+
+
+def rng_state(generators: Mapping[str, torch.Generator] | None = None) -> dict[str, Any]:
+    """This process's global RNG states (torch, CUDA, numpy, python ``random``) and those of ``generators``, in
+    weights-only-loadable form."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)],
+        "python": [version, list(internal), gauss],
+        **{name: g.get_state() for name, g in (generators or {}).items()},
+    }
+
+
+def set_rng_state(state: Mapping[str, Any], generators: Mapping[str, torch.Generator] | None = None) -> None:
+    """Restore what ``rng_state`` saved."""
+    torch.set_rng_state(state["torch"])
+    if torch.cuda.is_available() and state["cuda"]:
+        torch.cuda.set_rng_state_all(state["cuda"])
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    for name, g in (generators or {}).items():
+        g.set_state(state[name])
+
+
+def json_safe(value: Any) -> Any:
+    """NaN / inf -> None, recursively, so log lines are strict JSON."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

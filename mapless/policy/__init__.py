@@ -1,0 +1,1 @@
+"""Navigation policy: networks, rollouts, PPO/DD-PPO, imitation warm start."""

@@ -1,0 +1,198 @@
+"""Policy training: the imitation / PPO losses on a synthetic rollout, the 2-process gloo DD-PPO gradient, and a
+TINY run of each stage through the real vector env (resume, bad checkpoints, expert labels, export)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import socket
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+from torch.nn.parallel import DistributedDataParallel
+
+from mapless.config import CPU, TINY
+from mapless.distributed import setup_distributed
+from mapless.policy.train import (
+    PolicyCheckpointError,
+    Rollout,
+    build_policy,
+    export_weights,
+    imitation_loss,
+    load_policy_checkpoint,
+    ppo_minibatch_loss,
+    read_policy_checkpoint,
+    shard_episodes,
+    train_policy,
+)
+from mapless.policy.ppo import compute_gae
+from mapless.task.env import PointNavEnv
+from mapless.task.episodes import generate_split_episodes
+from mapless.task.oracles import HeuristicPlanner
+from mapless.task.vector_env import VectorPointNavEnv
+
+
+def _rollout(t: int = 6, n: int = 4, seed: int = 0) -> Rollout:
+    g = torch.Generator().manual_seed(seed)
+    model = build_policy(TINY)
+    h, w = model.input_hw
+    masks = (torch.rand(t, n, generator=g) > 0.2).float()
+    return Rollout(
+        visual=torch.rand(t, n, 1, h, w, generator=g), goal=torch.rand(t, n, 2, generator=g),
+        prev_action=torch.randint(-1, 4, (t, n), generator=g), masks=masks,
+        actions=torch.randint(0, 4, (t, n), generator=g), learner=torch.ones(t, n, dtype=torch.bool),
+        expert=torch.randint(0, 4, (t, n), generator=g), log_probs=-torch.rand(t, n, generator=g) - 1,
+        values=torch.randn(t, n, generator=g), rewards=torch.randn(t, n, generator=g),
+        dones=masks.roll(-1, 0) == 0, state0=torch.randn(4, n, 32, generator=g), last_value=torch.randn(n, generator=g))
+
+
+def test_imitation_loss_is_cross_entropy_to_the_expert_and_skips_unlabelled_steps():
+    torch.manual_seed(0)
+    model = build_policy(TINY)
+    r = _rollout()
+    r.expert[0, :] = -1
+    index = torch.arange(4)
+    logits, _, _ = model(**r.envs(index))
+    keep = r.expert >= 0
+    expected = torch.nn.functional.cross_entropy(logits[keep], r.expert[keep])
+    out = imitation_loss(model, r, index, None, 0.5)
+    torch.testing.assert_close(out["imitation"], expected)
+    assert "value" not in out
+    returns = torch.zeros(r.steps, 4)
+    with_value = imitation_loss(model, r, index, returns, 0.5)
+    _, values, _ = model(**r.envs(index))
+    torch.testing.assert_close(with_value["total"], expected + 0.5 * 0.5 * values.pow(2).mean())
+
+
+def test_ppo_loss_of_the_acting_policy_has_ratio_one():
+    """Log-probs recomputed by the same weights equal the stored ones: no clipping, approx_kl 0."""
+    torch.manual_seed(0)
+    model = build_policy(TINY).eval()
+    r = _rollout()
+    with torch.no_grad():
+        logits, values, _ = model(**r.envs(torch.arange(4)))
+    r.log_probs = torch.log_softmax(logits, -1).gather(-1, r.actions[..., None])[..., 0]
+    r.values = values
+    adv, ret = compute_gae(r.rewards, r.values, r.dones, r.last_value, 0.99, 0.95)
+    out = ppo_minibatch_loss(model, r, torch.arange(4), adv, ret, CPU.policy_train)
+    assert abs(float(out["approx_kl"])) < 1e-6 and float(out["clip_fraction"]) == 0.0
+    torch.testing.assert_close(out["policy"], -adv.mean(), atol=1e-6, rtol=1e-5)
+
+
+def _ddp_worker(rank: int, port: int, out: str) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+                      WORLD_SIZE="2")
+    torch.set_num_threads(1)
+    info, created = setup_distributed("cpu")
+    try:
+        torch.manual_seed(0)
+        model = build_policy(TINY)
+        reference = copy.deepcopy(model)
+        r = _rollout()
+        adv, ret = compute_gae(r.rewards, r.values, r.dones, r.last_value, 0.99, 0.95)
+        tc = CPU.policy_train
+        ddp = DistributedDataParallel(model)  # held: a collected DDP object takes its backward hooks with it
+        ppo_minibatch_loss(ddp, r, torch.arange(2 * rank, 2 * rank + 2), adv, ret, tc)["total"].backward()
+        ppo_minibatch_loss(reference, r, torch.arange(4), adv, ret, tc)["total"].backward()
+        diff = max((p.grad - q.grad).abs().max().item() for p, q in zip(model.parameters(), reference.parameters()))
+        scale = max(q.grad.abs().max().item() for q in reference.parameters())
+        with open(f"{out}/rank{rank}.json", "w") as f:
+            json.dump({"diff": diff, "scale": scale}, f)
+    finally:
+        dist.destroy_process_group()
+
+
+def test_two_process_ddp_gradients_equal_one_process_on_all_envs(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(port, str(tmp_path)), nprocs=2, join=True)
+    for rank in (0, 1):
+        r = json.loads((tmp_path / f"rank{rank}.json").read_text())
+        assert r["diff"] < 1e-6 and r["scale"] > 1e-4
+
+
+def test_shards_are_contiguous_rotated_and_cover_everything():
+    episodes = list(range(10))
+    shards = [shard_episodes(episodes, 3, i, 0) for i in range(3)]
+    assert shards == [[0, 1, 2], [3, 4, 5], [6, 7, 8, 9]]
+    assert shard_episodes(episodes, 3, 2, 5) == [7, 8, 9, 6]
+    with pytest.raises(ValueError, match="cannot feed"):
+        shard_episodes(episodes[:2], 3, 0, 0)
+
+
+@pytest.fixture(scope="module")
+def tiny_episodes():
+    return generate_split_episodes("train", 8, TINY)
+
+
+def test_vector_env_expert_labels_are_the_planners(tiny_episodes):
+    env = PointNavEnv(TINY, tiny_episodes[:2], sensors=False)
+    planner = HeuristicPlanner(env)
+    env.reset(seed=5)
+    expected = [planner.act()]
+    actions = []
+    for _ in range(12):
+        actions.append(expected[-1])
+        _, _, term, trunc, _ = env.step(actions[-1])
+        if term or trunc:
+            break
+        expected.append(planner.act())
+    env.close()
+    with VectorPointNavEnv(TINY, [tiny_episodes[:2]], seed=5, expert="planner") as venv:
+        _, infos = venv.reset()
+        got = [infos[0]["expert_action"]]
+        for a in actions[:-1]:
+            _, _, _, _, infos = venv.step(np.array([a]))
+            got.append(infos[0]["expert_action"])
+    assert got == expected[:len(got)]
+    with pytest.raises(ValueError, match="expert"):
+        VectorPointNavEnv(TINY, [tiny_episodes[:1]], expert="human")
+
+
+def test_tiny_stages_run_resume_and_refuse_bad_checkpoints(tiny_episodes, tmp_path):
+    bc = train_policy(TINY, "bc", tiny_episodes, tmp_path / "bc", progress=False)
+    assert bc["finished"] and bc["env_steps"] >= TINY.policy_train.bc_steps
+    state = read_policy_checkpoint(tmp_path / "bc" / "last.pt")
+    assert state["stage"] == "bc" and state["update"] == bc["update"]
+    events = [json.loads(line)["event"] for line in (tmp_path / "bc" / "log.jsonl").read_text().splitlines()]
+    assert events[0] == "start" and "update" in events and events[-1] == "end"
+
+    again = train_policy(TINY, "bc", tiny_episodes, tmp_path / "bc", progress=False)  # finished: returns at once
+    assert again["update"] == bc["update"]
+
+    before = (tmp_path / "bc" / "last.pt").read_bytes()
+    other = replace(TINY, policy=replace(TINY.policy, rnn_hidden=16))
+    with pytest.raises(PolicyCheckpointError, match="last.pt.*another configuration"):
+        train_policy(other, "bc", tiny_episodes, tmp_path / "bc", progress=False)
+    with pytest.raises(PolicyCheckpointError, match="stage"):
+        train_policy(TINY, "ppo", tiny_episodes, tmp_path / "bc", progress=False)
+    assert (tmp_path / "bc" / "last.pt").read_bytes() == before
+
+    ppo = train_policy(TINY, "ppo", tiny_episodes, tmp_path / "ppo", init=tmp_path / "bc" / "last.pt",
+                       progress=False, max_updates=1)
+    assert ppo["update"] == 1 and not ppo["finished"]
+    resumed = train_policy(TINY, "ppo", tiny_episodes, tmp_path / "ppo", progress=False)
+    assert resumed["finished"] and resumed["update"] > 1
+    kinds = [json.loads(line)["event"] for line in (tmp_path / "ppo" / "log.jsonl").read_text().splitlines()]
+    assert kinds.count("resume") == 1
+
+    small = export_weights(tmp_path / "ppo" / "last.pt", tmp_path / "ship.pt")
+    model, config = load_policy_checkpoint(small)
+    assert config.name == "tiny" and small.stat().st_size < (tmp_path / "ppo" / "last.pt").stat().st_size
+
+
+def test_corrupt_and_foreign_checkpoints_name_the_file(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(PolicyCheckpointError, match="bad.pt"):
+        read_policy_checkpoint(bad)
+    vo_like = tmp_path / "vo.pt"
+    torch.save({"format": "mapless.vo.checkpoint/1"}, vo_like)
+    with pytest.raises(PolicyCheckpointError, match="vo.pt.*not a mapless policy checkpoint"):
+        read_policy_checkpoint(vo_like)
