@@ -134,7 +134,7 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     from mapless.task.episodes import generate_split_episodes, load_episodes, save_episodes
 
     config = _config(args)
-    overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed}
+    overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every}
     config = replace(config, policy_train=replace(config.policy_train,
                                                   **{k: v for k, v in overrides.items() if v is not None}))
     path = Path(args.episodes_file) if args.episodes_file else None
@@ -288,6 +288,13 @@ def cmd_bench_vo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_ppo(args: argparse.Namespace) -> int:
+    from mapless.eval.bench_ppo import bench_ppo
+
+    print(json.dumps(bench_ppo(preset=args.preset, updates=args.updates, repeats=args.repeats)))
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as one line, like every other input error."""
 
@@ -342,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training episodes .json.gz (read if it exists, else generated and written there)")
     p.add_argument("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file")
     p.add_argument("--max-updates", type=_positive_int, default=None, help="stop (checkpointed) after this many")
+    p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=None)
     p.set_defaults(func=cmd_policy_train)
@@ -433,6 +441,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=_positive_int, default=3)
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers (static and online)")
     p.set_defaults(func=cmd_bench_vo)
+    p = bench.add_parser("ppo", help="PPO training env-steps/s vs the bare vector env's")
+    common(p)
+    p.add_argument("--json", action="store_true", help="print the JSON result (always on; kept for scripts)")
+    p.add_argument("--updates", type=_positive_int, default=6, help="timed PPO updates (the first is excluded)")
+    p.add_argument("--repeats", type=_positive_int, default=3, help="timed vector-env runs")
+    p.set_defaults(func=cmd_bench_ppo)
     return parser
 
 

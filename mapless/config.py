@@ -484,10 +484,15 @@ class PolicyTrainConfig:
     """Write ``last.pt`` every this many updates (and at the end of a stage)."""
     log_every: int = 1
     """Log every this many updates."""
+    torch_threads: int = 0
+    """Intra-op threads of the trainer process (0 keeps torch's default). On a small CPU whose cores also run the
+    env workers, 1 avoids oversubscription (measured 5x faster PPO updates on 2 busy cores)."""
     seed: int = 0
     """Base seed: model init, environment seeds (+ rank) and action sampling."""
 
     def __post_init__(self) -> None:
+        if self.torch_threads < 0:
+            raise ValueError(f"policy torch_threads={self.torch_threads} must be >= 0")
         if min(self.num_envs, self.envs_per_worker, self.rollout_steps, self.ppo_epochs, self.num_mini_batches,
                self.il_epochs, self.il_buffer_rollouts, self.checkpoint_every, self.log_every,
                self.train_episodes) < 1:
@@ -540,7 +545,7 @@ CPU = Config(
     policy=PolicyModelConfig(encoder="small", base_planes=8, resize_shortest_edge=64, center_crop=None, avg_pool=1,
                              hidden_size=256, rnn_hidden=256),
     policy_train=PolicyTrainConfig(num_envs=6, envs_per_worker=3, rollout_steps=64, num_mini_batches=2,
-                                   il_epochs=1, il_buffer_rollouts=2),
+                                   il_epochs=1, il_buffer_rollouts=2, torch_threads=1),
 )
 """Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size (VO: half-width
 ResNet-18 on the frames at camera size; policy: depth at 113x64, the whole 16:9 frame, a small ResNet and
@@ -557,7 +562,7 @@ TINY = Config(
     policy=PolicyModelConfig(encoder="small", base_planes=8, resize_shortest_edge=32, center_crop=None, avg_pool=1,
                              hidden_size=32, goal_embedding_dim=8, action_embedding_dim=8, rnn_hidden=32),
     policy_train=PolicyTrainConfig(num_envs=2, envs_per_worker=2, rollout_steps=16, num_mini_batches=2,
-                                   train_episodes=20, bc_steps=64, dagger_steps=64, ppo_steps=64),
+                                   train_episodes=20, bc_steps=64, dagger_steps=64, ppo_steps=64, torch_threads=1),
 )
 """Seconds-long tests: 64x64 frames, small houses and a ResNet-tiny VO."""
 

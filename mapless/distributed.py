@@ -4,7 +4,9 @@ gloo on CPU and nccl on CUDA, single-process when WORLD_SIZE is unset."""
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from datetime import timedelta
+from typing import Any
 
 import torch
 import torch.distributed as dist
@@ -18,6 +20,8 @@ class DistInfo:
     local_rank: int
     world_size: int
     device: torch.device
+    store: Any = field(default=None, compare=False)
+    """The job's key-value store (``torch.distributed.Store``) when WORLD_SIZE > 1, else None."""
 
     @property
     def is_main(self) -> bool:
@@ -34,16 +38,28 @@ def setup_distributed(device: str | torch.device | None = None) -> tuple[DistInf
         device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
     device = torch.device(device)
     if dist.is_available() and dist.is_initialized():
-        return DistInfo(dist.get_rank(), local_rank, dist.get_world_size(), device), False
+        store = dist.PrefixStore("mapless", dist.distributed_c10d._get_default_store())
+        return DistInfo(dist.get_rank(), local_rank, dist.get_world_size(), device, store), False
     world = int(os.environ.get("WORLD_SIZE", 1))
     rank = int(os.environ.get("RANK", 0))
-    created = False
-    if world > 1:
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        created = True
-    return DistInfo(rank, local_rank, world, device), created
+    if world == 1:
+        return DistInfo(rank, local_rank, world, device), False
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    store = job_store(rank, world)
+    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", store=store, rank=rank, world_size=world)
+    return DistInfo(rank, local_rank, world, device, store), True
+
+
+def job_store(rank: int, world: int, timeout_s: float = 300.0) -> dist.Store:
+    """The TCP store at MASTER_ADDR:MASTER_PORT (torchrun's agent store when it hosts one, else rank 0 serves it),
+    under a prefix per torchrun restart: after a worker crash the restarted ranks must not read the dead group's
+    addresses (gloo then fails to connect)."""
+    host, port = os.environ.get("MASTER_ADDR", "127.0.0.1"), int(os.environ.get("MASTER_PORT", 29500))
+    agent_store = os.environ.get("TORCHELASTIC_USE_AGENT_STORE", "").lower() == "true"
+    tcp = dist.TCPStore(host, port, world, is_master=not agent_store and rank == 0,
+                        timeout=timedelta(seconds=timeout_s), wait_for_workers=False)
+    return dist.PrefixStore(f"mapless/restart{os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}", tcp)
 
 
 def mean_over_ranks(value: torch.Tensor, world_size: int) -> float:

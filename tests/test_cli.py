@@ -270,3 +270,42 @@ def test_failed_eval_leaves_the_previous_figures_untouched(tmp_path, episodes_fi
                  "--json", str(out), "--seed", "5"]) == 2
     for path, data in figures.items():
         assert path.read_bytes() == data, path.name
+
+
+def test_policy_train_export_then_eval_gt_policy(tmp_path, capsys):
+    episodes = tmp_path / "train.json.gz"
+    out = tmp_path / "bc"
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "bc", "--out", str(out),
+                 "--episodes-file", str(episodes)]) == 0
+    summary = strict_json(capsys.readouterr().out)
+    assert summary["finished"] and summary["stage"] == "bc" and episodes.exists()
+    assert main(["policy", "export", str(out / "last.pt"), str(tmp_path / "ship.pt")]) == 0
+    capsys.readouterr()
+    result_path = tmp_path / "gt.json"
+    assert main(["eval", "--preset", "tiny", "--agent", "gt-policy", "--checkpoint", str(tmp_path / "ship.pt"),
+                 "--episodes", "2", "--json", str(result_path)]) == 0
+    result = strict_json(result_path.read_text())
+    assert result["agent"] == "gt-policy" and result["num_episodes"] == 2
+    assert set(result["aggregate"]) == set(METRICS)
+
+
+def test_gt_policy_needs_a_valid_checkpoint_of_the_same_preset(tmp_path, capsys):
+    assert main(["eval", "--preset", "tiny", "--agent", "gt-policy", "--episodes", "1"]) == 2
+    assert_one_error_line(capsys, "--checkpoint")
+    bad = tmp_path / "policy.pt"
+    bad.write_bytes(b"\x00" * 10)
+    assert main(["eval", "--preset", "tiny", "--agent", "gt-policy", "--checkpoint", str(bad), "--episodes", "1"]) == 2
+    assert_one_error_line(capsys, str(bad))
+
+
+def test_policy_train_refuses_a_checkpoint_of_another_preset(tmp_path, capsys):
+    out = tmp_path / "bc"
+    episodes = tmp_path / "train.json.gz"
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "bc", "--out", str(out), "--max-updates", "1",
+                 "--episodes-file", str(episodes)]) == 0
+    capsys.readouterr()
+    before = (out / "last.pt").read_bytes()
+    assert main(["policy", "train", "--preset", "cpu", "--stage", "bc", "--out", str(out),
+                 "--episodes-file", str(episodes)]) == 2
+    assert_one_error_line(capsys, str(out / "last.pt"), "another configuration")
+    assert (out / "last.pt").read_bytes() == before

@@ -20,6 +20,7 @@ from mapless.config import CPU, TINY
 from mapless.distributed import setup_distributed
 from mapless.policy.train import (
     PolicyCheckpointError,
+    Preemption,
     Rollout,
     build_policy,
     export_weights,
@@ -196,3 +197,53 @@ def test_corrupt_and_foreign_checkpoints_name_the_file(tmp_path):
     torch.save({"format": "mapless.vo.checkpoint/1"}, vo_like)
     with pytest.raises(PolicyCheckpointError, match="vo.pt.*not a mapless policy checkpoint"):
         read_policy_checkpoint(vo_like)
+
+
+def test_preemption_waits_for_sync_frac_of_ranks_and_a_quarter_rollout():
+    tc = replace(CPU.policy_train, rollout_steps=64, sync_frac=0.6)
+    store = dist.HashStore()
+    p = Preemption(store, update=3, world=4, tc=tc)  # needs ceil(0.6 * 4) = 3 finished ranks, >= 16 steps
+    assert p.needed == 3 and p.min_steps == 16
+    p.finished()
+    p.finished()
+    assert not p(40)
+    p.finished()
+    assert not p(15) and p(16)
+    assert not Preemption(store, update=4, world=4, tc=tc)(40)  # a fresh counter per update
+
+
+def test_torchrun_restarts_a_killed_worker_from_the_last_checkpoint(tiny_episodes, tmp_path):
+    """DD-PPO under torchrun (2 gloo ranks, --max-restarts 1): SIGKILL one rank after the first checkpoint; the
+    job restarts both ranks, which resume from last.pt and finish the stage."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from mapless.task.episodes import save_episodes
+
+    episodes, out = tmp_path / "train.json.gz", tmp_path / "ppo"
+    save_episodes(tiny_episodes, episodes)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "--max-restarts",
+           "1", "-m", "mapless.cli", "policy", "train", "--preset", "tiny", "--stage", "ppo", "--out", str(out),
+           "--episodes-file", str(episodes), "--steps", str(40 * 64), "--checkpoint-every", "1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "last.pt").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-2000:]
+            time.sleep(0.05)
+        ranks = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert len(ranks) == 2, ranks
+        os.kill(int(ranks[1]), signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["finished"] and summary["env_steps"] >= 40 * 64
+    events = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    resumes = [e for e in events if e["event"] == "resume"]
+    assert len(resumes) == 1 and resumes[0]["update"] >= 1 and resumes[0]["world_size"] == 2

@@ -207,6 +207,25 @@ class Collector:
         return Rollout(**stacked, state0=state0, last_value=last_value.cpu()), finished
 
 
+class Preemption:
+    """DD-PPO's straggler rule for one update: ranks count their finished rollouts in a shared store; a rank still
+    collecting stops once ``ceil(sync_frac * world)`` ranks have finished, but not before a quarter of
+    ``rollout_steps`` (HL ``ddppo_trainer.py``). Called with the steps taken so far; ``finished()`` counts this rank.
+    """
+
+    def __init__(self, store: dist.Store, update: int, world: int, tc: Any) -> None:
+        self.store = store
+        self.key = f"done/{update}"  # one counter per update: nothing to reset between updates
+        self.needed = math.ceil(tc.sync_frac * world)
+        self.min_steps = max(1, tc.rollout_steps // 4)
+
+    def __call__(self, steps: int) -> bool:
+        return steps >= self.min_steps and int(self.store.add(self.key, 0)) >= self.needed
+
+    def finished(self) -> None:
+        self.store.add(self.key, 1)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Losses
 
@@ -353,6 +372,8 @@ def train_policy(
                     f"{'; ...' if len(diffs) > 4 else ''}); resume with its config or use another out_dir")
         init_state = read_policy_checkpoint(init) if init is not None and state is None else None
 
+        if tc.torch_threads:
+            torch.set_num_threads(tc.torch_threads)
         torch.manual_seed(tc.seed + rank)
         np.random.seed(tc.seed + rank)
         random.seed(tc.seed + rank)
@@ -410,7 +431,7 @@ def train_policy(
                                  expert=expert, scenes_dir=scenes_dir)
         collector = Collector(envs, model, config, device, generator)
         collector.reset(seed=tc.seed + 1000 * rank + 7919 * update)
-        store = dist.PrefixStore("ddppo", dist.distributed_c10d._get_default_store()) if world > 1 else None
+        store = dist.PrefixStore("ddppo", info.store) if world > 1 else None
         buffer: deque[tuple[Rollout, torch.Tensor]] = deque(maxlen=tc.il_buffer_rollouts)
         recent: deque[dict[str, Any]] = deque(maxlen=100)
         bar = tqdm(total=budget, initial=min(env_steps, budget), unit="step", file=sys.stderr,
@@ -421,16 +442,11 @@ def train_policy(
             frac = min(1.0, env_steps / budget) if budget else 1.0
             beta = {"bc": 1.0, "ppo": 0.0}.get(
                 stage, tc.dagger_beta_start + (tc.dagger_beta_end - tc.dagger_beta_start) * frac)
-            stop_early = None
-            if store is not None:
-                key = f"done/{update}"
-                min_steps = max(1, tc.rollout_steps // 4)
-                stop_early = (lambda t, key=key: t >= min_steps
-                              and int(store.add(key, 0)) >= math.ceil(tc.sync_frac * world))
+            preemption = Preemption(store, update, world, tc) if store is not None else None
             model.eval()
-            rollout, finished = collector.collect(tc.rollout_steps, beta, stop_early=stop_early)
-            if store is not None:
-                store.add(f"done/{update}", 1)
+            rollout, finished = collector.collect(tc.rollout_steps, beta, stop_early=preemption)
+            if preemption is not None:
+                preemption.finished()
             t_collect = time.perf_counter() - t0
             advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_value,
                                               tc.gamma, tc.gae_lambda)

@@ -1,0 +1,88 @@
+"""PPO training throughput against the bare vector env it steps, in one run.
+
+For one preset, the same ``VectorPointNavEnv`` layout (``policy_train.num_envs`` envs, ``envs_per_worker`` per
+worker) is timed twice:
+
+* ``vector_env``: random non-STOP actions, nothing else (the upper bound of the loop's env-step rate);
+* ``ppo``: ``mapless.policy.train.train_policy`` on the ppo stage for ``updates`` updates (rollout with the policy
+  acting, GAE, ``ppo_epochs`` x ``num_mini_batches`` PPO steps, logging; checkpoints only at the end). Its env steps
+  per second are read per update from the training log; the first update (env start-up, first allocations) is
+  excluded.
+
+Figures are medians of the per-repeat / per-update rates, every value reported, and the ratio ppo / vector_env
+(target >= 0.5). ``bench_ppo`` is the entry point; the CLI prints its JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mapless import __version__
+from mapless.config import get_preset
+from mapless.policy.train import train_policy
+from mapless.task.episodes import generate_split_episodes
+from mapless.task.vector_env import VectorPointNavEnv
+
+
+def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progress: bool = False) -> dict[str, Any]:
+    """Env steps/s of the PPO loop and of the bare vector env for ``preset``; see the module docstring."""
+    config = get_preset(preset)
+    tc = config.policy_train
+    episodes = generate_split_episodes("train", max(2 * tc.num_envs, 20), config)
+    shards = [episodes[i::tc.num_envs] for i in range(tc.num_envs)]
+    steps = tc.rollout_steps * updates
+    rng = np.random.default_rng(0)
+
+    env_rates = []
+    with VectorPointNavEnv(config, shards, envs_per_worker=tc.envs_per_worker, seed=0) as envs:
+        envs.reset()
+        for _ in range(10):
+            envs.step(rng.integers(1, 4, tc.num_envs))
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(steps // repeats or 1):
+                envs.step(rng.integers(1, 4, tc.num_envs))
+            env_rates.append((steps // repeats or 1) * tc.num_envs / (time.perf_counter() - t0))
+
+    budget = (updates + 1) * tc.rollout_steps * tc.num_envs
+    run_config = replace(config, policy_train=replace(tc, ppo_steps=budget, checkpoint_every=updates + 1))
+    with tempfile.TemporaryDirectory(prefix="mapless-bench-ppo-") as tmp:
+        train_policy(run_config, "ppo", episodes, Path(tmp), resume=False, progress=progress)
+        lines = [json.loads(line) for line in (Path(tmp) / "log.jsonl").read_text().splitlines()]
+    per_update = [e for e in lines if e["event"] == "update"]
+    ppo_rates = [e["env_steps_per_s"] for e in per_update[1:]]
+    collect_s = [e["collect_s"] for e in per_update[1:]]
+    update_s = [e["update_s"] for e in per_update[1:]]
+    env_median, ppo_median = statistics.median(env_rates), statistics.median(ppo_rates)
+    return {
+        "benchmark": "ppo",
+        "preset": preset,
+        "num_envs": tc.num_envs,
+        "envs_per_worker": tc.envs_per_worker,
+        "rollout_steps": tc.rollout_steps,
+        "ppo_epochs": tc.ppo_epochs,
+        "num_mini_batches": tc.num_mini_batches,
+        "vector_env_steps_per_s": env_median,
+        "vector_env_runs": env_rates,
+        "ppo_env_steps_per_s": ppo_median,
+        "ppo_updates": ppo_rates,
+        "ppo_collect_s_median": statistics.median(collect_s),
+        "ppo_update_s_median": statistics.median(update_s),
+        "ratio": ppo_median / env_median,
+        "target_ratio": 0.5,
+        "torch_threads": torch.get_num_threads(),
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "mapless": __version__,
+    }

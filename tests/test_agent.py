@@ -1,0 +1,55 @@
+"""The navigating agent: goal tracking with the true egomotion equals the ground-truth goal over a long noisy
+episode; observations of the wrong shape are refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapless.agent import GroundTruthEgomotion, PolicyAgent
+from mapless.config import TINY
+from mapless.geometry import cartesian_to_polar, polar_goal
+from mapless.policy.train import build_policy
+from mapless.task.env import PointNavEnv
+from mapless.task.episodes import generate_split_episodes
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = PointNavEnv(TINY, generate_split_episodes("test", 2, TINY))
+    yield e
+    e.close()
+
+
+def test_gt_tracked_goal_equals_the_true_goal_over_a_long_noisy_episode(env):
+    agent = PolicyAgent(build_policy(TINY), TINY, GroundTruthEgomotion(env), deterministic=False, seed=3)
+    obs, _ = env.reset(seed=1, options={"episode_index": 0})
+    agent.reset()
+    worst, steps, done = 0.0, 0, False
+    rng = np.random.default_rng(0)
+    while not done:
+        action = agent.act(obs)
+        truth = polar_goal(env.pose, env.goal_position)
+        tracked = cartesian_to_polar(agent.goal_xz)
+        worst = max(worst, abs(tracked[0] - truth[0]), abs(np.angle(np.exp(1j * (tracked[1] - truth[1])))))
+        action = action if action != 0 else int(rng.integers(1, 4))  # keep moving: a long episode
+        obs, _, terminated, truncated, _ = env.step(action)
+        steps += 1
+        done = terminated or truncated
+    assert steps == TINY.task.max_episode_steps
+    # The goal is read once from the float32 pointgoal observation (~1e-7 m / rad of rounding); 500 steps of
+    # float64 tracking add nothing visible on top of that.
+    assert worst < 1e-6
+    est = np.array(agent.estimated_trajectory_xz)
+    assert est.shape == (steps, 2)
+
+
+def test_wrong_observations_are_refused(env):
+    agent = PolicyAgent(build_policy(TINY), TINY, GroundTruthEgomotion(env))
+    obs, _ = env.reset(seed=0, options={"episode_index": 0})
+    with pytest.raises(ValueError, match="depth"):
+        agent.act({**obs, "depth": obs["depth"][:-1]})
+    with pytest.raises(ValueError, match="rgb"):
+        agent.act({**obs, "rgb": obs["rgb"].astype(np.float32)})
+    with pytest.raises(ValueError, match="pointgoal"):
+        agent.act({k: v for k, v in obs.items() if k != "pointgoal"})
