@@ -50,6 +50,23 @@ class GroundTruthEgomotion:
         return relative(pose_before, self._pose)
 
 
+class VOEgomotion:
+    """Visual odometry: the egomotion of each step estimated by a ``VOModel`` from the two RGB-D frames around it
+    (with the paper's test-time ensembling when ``tta``)."""
+
+    def __init__(self, model: torch.nn.Module, tta: bool = False) -> None:
+        from mapless.vo.drift import model_predictor
+
+        self.tta = tta
+        self._predict = model_predictor(model.eval(), tta=tta)
+
+    def start(self, observations: dict[str, np.ndarray]) -> None:
+        """Nothing to record: the estimate needs only the frames of each step."""
+
+    def estimate(self, before: dict[str, np.ndarray], after: dict[str, np.ndarray], action: int) -> np.ndarray:
+        return self._predict(before, after, action, None)
+
+
 class PolicyAgent:
     """Policy + goal tracking; ``deterministic`` picks the argmax action, else samples with ``seed``."""
 

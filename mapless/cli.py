@@ -50,6 +50,14 @@ def _summary(result: dict[str, Any]) -> str:
     return "  ".join(parts)
 
 
+def _same_camera(path: str, trained: Config, config: Config) -> None:
+    """A checkpoint must have been trained on the camera it is evaluated with (same preset resolution)."""
+    if trained.camera != config.camera:
+        raise MaplessError(f"{path}: trained for preset {trained.name!r} ({trained.camera.width}x"
+                           f"{trained.camera.height}), evaluating {config.name!r} ({config.camera.width}x"
+                           f"{config.camera.height}); pass --preset {trained.name}")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from mapless.eval.runner import evaluate, write_json
     from mapless.task.env import PointNavEnv
@@ -58,32 +66,39 @@ def cmd_eval(args: argparse.Namespace) -> int:
     config = _config(args)
     episodes, source = _episodes(args, config)
     oracle = args.agent in ("oracle", "planner")
-    policy = None
-    if args.agent == "gt-policy":
+    policy = vo = None
+    if args.agent in ("gt-policy", "vo"):
         from mapless.policy.train import load_policy_checkpoint
 
-        if not args.checkpoint:
-            raise MaplessError("--agent gt-policy needs --checkpoint (a policy checkpoint)")
-        policy, policy_config = load_policy_checkpoint(args.checkpoint)
-        if policy_config.camera != config.camera:
-            raise MaplessError(f"{args.checkpoint}: trained for preset {policy_config.name!r} "
-                               f"({policy_config.camera.width}x{policy_config.camera.height}), evaluating "
-                               f"{config.name!r} ({config.camera.width}x{config.camera.height}); pass --preset "
-                               f"{policy_config.name}")
+        if not args.policy_checkpoint:
+            raise MaplessError(f"--agent {args.agent} needs --policy-checkpoint (a policy checkpoint)")
+        policy, policy_config = load_policy_checkpoint(args.policy_checkpoint)
+        _same_camera(args.policy_checkpoint, policy_config, config)
+    if args.agent == "vo":
+        from mapless.vo.train import load_vo_checkpoint
+
+        if not args.vo_checkpoint:
+            raise MaplessError("--agent vo needs --vo-checkpoint (a VO checkpoint)")
+        vo, vo_config = load_vo_checkpoint(args.vo_checkpoint)
+        _same_camera(args.vo_checkpoint, vo_config, config)
     env = PointNavEnv(config, episodes, scenes_dir=args.scenes_dir, sensors=not oracle, source=source)
+    name = args.agent
     if args.agent == "oracle":
         agent = ShortestPathFollower(env)
     elif args.agent == "planner":
         agent = HeuristicPlanner(env)
     else:
-        from mapless.agent import GroundTruthEgomotion, PolicyAgent
+        from mapless.agent import GroundTruthEgomotion, PolicyAgent, VOEgomotion
 
-        agent = PolicyAgent(policy, config, GroundTruthEgomotion(env), deterministic=not args.sample,
-                            seed=args.seed)
+        egomotion = GroundTruthEgomotion(env) if vo is None else VOEgomotion(vo, tta=args.tta)
+        agent = PolicyAgent(policy, config, egomotion, deterministic=not args.sample, seed=args.seed)
+        if vo is not None and args.tta:
+            name = "vo-tta"
     figures = args.figures if args.figures else (str(Path(args.json).with_suffix("")) + "_figures" if args.json
                                                  and args.json != "-" else None)
-    result = evaluate(env, agent, agent_name=args.agent, seed=args.seed, figures_dir=figures)
+    result = evaluate(env, agent, agent_name=name, seed=args.seed, figures_dir=figures)
     result["episodes_source"] = source
+    result["checkpoints"] = {"policy": args.policy_checkpoint, "vo": args.vo_checkpoint}
     env.close()
     if args.json and args.json != "-":
         write_json(result, args.json)
@@ -327,10 +342,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate an agent on an episode set")
     common(p)
     episode_source(p)
-    p.add_argument("--agent", required=True, choices=("oracle", "planner", "gt-policy"),
+    p.add_argument("--agent", required=True, choices=("oracle", "planner", "gt-policy", "vo"),
                    help="oracle: shortest-path follower; planner: the paper's heuristic planner (both GT); "
-                        "gt-policy: a trained policy with ground-truth egomotion (--checkpoint)")
-    p.add_argument("--checkpoint", default=None, help="policy checkpoint of --agent gt-policy")
+                        "gt-policy: a trained policy with ground-truth egomotion; vo: the policy with VO egomotion")
+    p.add_argument("--policy-checkpoint", "--checkpoint", dest="policy_checkpoint", default=None,
+                   help="policy checkpoint (--agent gt-policy / vo)")
+    p.add_argument("--vo-checkpoint", default=None, help="VO checkpoint (--agent vo)")
+    p.add_argument("--tta", action="store_true", help="VO test-time ensembling (Flip + Swap)")
     p.add_argument("--sample", action="store_true", help="sample the policy's actions instead of the argmax")
     p.add_argument("--json", default="-", help="result JSON path ('-' = stdout)")
     p.add_argument("--figures", default=None, help="folder for top-down maps (default: next to --json)")

@@ -286,12 +286,12 @@ def test_policy_train_export_then_eval_gt_policy(tmp_path, capsys):
                  "--episodes", "2", "--json", str(result_path)]) == 0
     result = strict_json(result_path.read_text())
     assert result["agent"] == "gt-policy" and result["num_episodes"] == 2
-    assert set(result["aggregate"]) == set(METRICS)
+    assert set(result["aggregate"]) == set(METRICS) | {"localization_error_m"}
 
 
 def test_gt_policy_needs_a_valid_checkpoint_of_the_same_preset(tmp_path, capsys):
     assert main(["eval", "--preset", "tiny", "--agent", "gt-policy", "--episodes", "1"]) == 2
-    assert_one_error_line(capsys, "--checkpoint")
+    assert_one_error_line(capsys, "--policy-checkpoint")
     bad = tmp_path / "policy.pt"
     bad.write_bytes(b"\x00" * 10)
     assert main(["eval", "--preset", "tiny", "--agent", "gt-policy", "--checkpoint", str(bad), "--episodes", "1"]) == 2
@@ -309,3 +309,43 @@ def test_policy_train_refuses_a_checkpoint_of_another_preset(tmp_path, capsys):
                  "--episodes-file", str(episodes)]) == 2
     assert_one_error_line(capsys, str(out / "last.pt"), "another configuration")
     assert (out / "last.pt").read_bytes() == before
+
+
+def _untrained_vo_checkpoint(path: Path) -> Path:
+    import torch
+
+    from mapless.config import TINY
+    from mapless.vo.model import VOModel
+    from mapless.vo.train import CHECKPOINT_FORMAT
+
+    state = {"format": CHECKPOINT_FORMAT, "model": VOModel(TINY.vo).state_dict(), "optimizer": {},
+             "config": TINY.to_dict(), "epoch": 0, "batches_done": 0, "step": 0, "best_val_loss": float("inf"),
+             "rng": []}
+    torch.save(state, path)
+    return path
+
+
+def test_eval_vo_agent_reports_localization_error_and_gt_has_none(tmp_path, capsys):
+    out = tmp_path / "bc"
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "bc", "--out", str(out), "--max-updates", "1",
+                 "--episodes-file", str(tmp_path / "train.json.gz")]) == 0
+    vo = _untrained_vo_checkpoint(tmp_path / "vo.pt")
+    capsys.readouterr()
+    for agent, extra in (("gt-policy", []), ("vo", ["--vo-checkpoint", str(vo), "--tta"])):
+        path = tmp_path / f"{agent}.json"
+        assert main(["eval", "--preset", "tiny", "--agent", agent, "--policy-checkpoint", str(out / "last.pt"),
+                     *extra, "--episodes", "2", "--json", str(path)]) == 0
+        result = strict_json(path.read_text())
+        errors = [e["localization_error_m"] for e in result["episodes"]]
+        assert "localization_error_m" in result["aggregate"]
+        if agent == "gt-policy":
+            assert max(errors) < 1e-5  # true egomotion: the estimate is the trajectory
+        else:
+            assert result["agent"] == "vo-tta" and result["checkpoints"]["vo"] == str(vo)
+    capsys.readouterr()
+    assert main(["eval", "--preset", "tiny", "--agent", "vo", "--policy-checkpoint", str(out / "last.pt"),
+                 "--episodes", "1"]) == 2
+    assert_one_error_line(capsys, "--vo-checkpoint")
+    assert main(["eval", "--preset", "cpu", "--agent", "vo", "--policy-checkpoint", str(out / "last.pt"),
+                 "--vo-checkpoint", str(vo), "--episodes", "1"]) == 2
+    assert_one_error_line(capsys, str(out / "last.pt"), "tiny")

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
+from mapless.geometry import compose
 from mapless.task.env import PointNavEnv
 from mapless.task.metrics import mean_ci95
 
@@ -50,6 +51,7 @@ def run_episode(env: PointNavEnv, agent: Agent, index: int, seed: int) -> Episod
     obs, info = env.reset(seed=seed + index, options={"episode_index": index})
     agent.reset()
     positions = [info["pose"][[0, 2]]]
+    start_yaw = float(info["pose"][3])
     done = False
     while not done:
         obs, _, terminated, truncated, info = env.step(agent.act(obs))
@@ -68,13 +70,24 @@ def run_episode(env: PointNavEnv, agent: Agent, index: int, seed: int) -> Episod
         "collisions": info["collisions"],
     }
     estimated = getattr(agent, "estimated_trajectory_xz", None)
-    return EpisodeRecord(metrics=metrics, positions_xz=np.array(positions),
-                         estimated_xz=None if estimated is None else np.array(estimated))
+    if estimated is not None:
+        # The agent's estimate lives in its start frame (start at the origin, yaw 0): place it in the world.
+        start = np.array([positions[0][0], 0.0, positions[0][1], start_yaw])
+        est = np.array([compose(start, [p[0], 0.0, p[1], 0.0])[[0, 2]] for p in estimated])
+        # Estimate k is the agent's belief at its k-th act() call, i.e. at true position k; the last step (after
+        # the last act) is never estimated.
+        metrics["localization_error_m"] = float(np.linalg.norm(est[-1] - positions[len(est) - 1]))
+        estimated = est
+    return EpisodeRecord(metrics=metrics, positions_xz=np.array(positions), estimated_xz=estimated)
 
 
 def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean and 95 % interval of every metric over episodes."""
-    return {m: mean_ci95([e[m] for e in episodes]) for m in METRICS}
+    """Mean and 95 % interval of every metric over episodes (and of the localization error when the agent
+    estimates its own trajectory)."""
+    out = {m: mean_ci95([e[m] for e in episodes]) for m in METRICS}
+    if episodes and all("localization_error_m" in e for e in episodes):
+        out["localization_error_m"] = mean_ci95([e["localization_error_m"] for e in episodes])
+    return out
 
 
 def software_versions() -> dict[str, str]:
