@@ -50,6 +50,28 @@ def _summary(result: dict[str, Any]) -> str:
     return "  ".join(parts)
 
 
+def _describe_policy(path: str) -> dict[str, Any]:
+    """What a result JSON records of its policy checkpoint (for reports)."""
+    from mapless.policy.train import read_policy_checkpoint
+
+    state = read_policy_checkpoint(path)
+    return {"checkpoint": path, "stage": state["stage"], "env_steps": state["env_steps"],
+            "encoder": state["config"]["policy"]["encoder"], "seed": state["config"]["policy_train"]["seed"]}
+
+
+def _describe_vo(path: str, tta: bool) -> dict[str, Any]:
+    """What a result JSON records of its VO checkpoint: the Table 1 / Table 2 row attributes."""
+    from mapless.vo.train import read_checkpoint
+
+    state = read_checkpoint(path)
+    vo, vo_train, vo_data = (state["config"].get(k, {}) for k in ("vo", "vo_train", "vo_data"))
+    return {"checkpoint": path, "encoder": vo.get("encoder"), "modalities": vo.get("modalities"),
+            "embedding": vo.get("embedding"), "fc_layers": vo.get("fc_layers"), "flip_p": vo_train.get("flip_p"),
+            "swap_p": vo_train.get("swap_p"), "tta": tta, "train_pairs": state.get("train_pairs"),
+            "families": list(vo_data.get("families", [])), "init": state.get("init"), "seed": vo_train.get("seed"),
+            "step": state.get("step")}
+
+
 def _same_camera(path: str, trained: Config, config: Config) -> None:
     """A checkpoint must have been trained on the camera it is evaluated with (same preset resolution)."""
     if trained.camera != config.camera:
@@ -99,6 +121,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(env, agent, agent_name=name, seed=args.seed, figures_dir=figures)
     result["episodes_source"] = source
     result["checkpoints"] = {"policy": args.policy_checkpoint, "vo": args.vo_checkpoint}
+    result["episodes_family"] = args.family if not args.episodes_file else None
+    if policy is not None:
+        result["policy"] = _describe_policy(args.policy_checkpoint)
+    if vo is not None:
+        result["vo"] = _describe_vo(args.vo_checkpoint, args.tta)
     env.close()
     if args.json and args.json != "-":
         write_json(result, args.json)
@@ -230,25 +257,34 @@ def cmd_episodes_generate(args: argparse.Namespace) -> int:
 def cmd_vo_collect(args: argparse.Namespace) -> int:
     from mapless.vo.data import collect
 
-    config = _config(args)
+    config = _with_families(_config(args), args.families)
     manifest = collect(args.out, args.split, args.pairs, config, seed=args.seed, workers=args.workers)
     totals = manifest.get("totals", {})
     print(json.dumps({"out": str(Path(args.out) / args.split), "split": args.split, "totals": totals}))
     return 0
 
 
+def _with_families(config: Config, families: str | None) -> Config:
+    """``config`` with the VO data's house families replaced by a comma-separated list (None keeps them)."""
+    if not families:
+        return config
+    from dataclasses import replace
+
+    return replace(config, vo_data=replace(config.vo_data, families=tuple(families.split(","))))
+
+
 def cmd_vo_train(args: argparse.Namespace) -> int:
     from mapless.vo.data import OnlinePairDataset, PairShardDataset
     from mapless.vo.train import train
 
-    config = _config(args)
+    config = _with_families(_config(args), args.families)
     if args.online:
         train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
     else:
         train_data = PairShardDataset(args.data, "train", config=config, seed=args.seed)
     val_data = PairShardDataset(args.data, "val", config=config, seed=args.seed, shuffle_buffer=1)
     summary = train(config, train_data, val_data, args.out, epochs=args.epochs, resume=not args.restart,
-                    seed=args.seed, max_steps=args.max_steps)
+                    seed=args.seed, max_steps=args.max_steps, init=args.init)
     print(json.dumps(summary, default=str))
     return 0
 
@@ -415,6 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pairs", type=_positive_int, required=True, help="number of pairs to have in the end")
     p.add_argument("--out", default="outputs/vo_data")
     p.add_argument("--workers", type=int, default=1, help="worker processes (0: in this process)")
+    p.add_argument("--families", default=None, help="house families, comma-separated (default: apartment)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_collect)
     p = vo.add_parser("train", help="train the VO model on collected pairs (resumes from OUT/last.pt)")
@@ -425,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=_positive_int, default=None, help="stop (checkpointed) after this many steps")
     p.add_argument("--online", action="store_true", help="render fresh training pairs instead of reading shards")
     p.add_argument("--online-pairs", type=_positive_int, default=100_000, help="online pairs per epoch")
+    p.add_argument("--families", default=None, help="house families of the data, comma-separated (default: preset)")
+    p.add_argument("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)

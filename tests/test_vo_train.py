@@ -286,6 +286,25 @@ def test_load_vo_checkpoint_returns_the_trained_model_and_config(tmp_path):
     assert evaluate_vo(model, val_data)["loss"] == pytest.approx(summary["val"]["loss"], rel=1e-9, abs=0)
 
 
+
+def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
+    val_data = _pairs(8, seed=12)
+    train(FAST, _pairs(16, seed=11), val_data, tmp_path / "a", epochs=1, progress=False)
+    first, _ = load_vo_checkpoint(tmp_path / "a" / "last.pt")
+    summary = train(FAST, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False,
+                    init=tmp_path / "a" / "last.pt", max_steps=1)
+    state = read_checkpoint(tmp_path / "b" / "last.pt")
+    assert summary["step"] == 1 and state["init"] == str(tmp_path / "a" / "last.pt") and state["train_pairs"] == 16
+    tuned, _ = load_vo_checkpoint(tmp_path / "b" / "last.pt")
+    # One Adam step of lr 1e-4 from the init weights: every weight within ~lr of them.
+    for p, q in zip(first.parameters(), tuned.parameters()):
+        assert torch.allclose(p, q, rtol=0, atol=2e-4)
+    other = replace(FAST, vo=replace(FAST.vo, embedding="none"))
+    with pytest.raises(CheckpointError, match="a/last.pt.*VO model differs"):
+        train(other, _pairs(16, seed=11), val_data, tmp_path / "c", epochs=1, progress=False,
+              init=tmp_path / "a" / "last.pt")
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Table S1 metrics
 

@@ -331,6 +331,7 @@ def train(
     max_steps: int | None = None,
     device: str | torch.device | None = None,
     progress: bool = True,
+    init: str | Path | None = None,
 ) -> dict[str, Any]:
     """Train ``VOModel(config.vo)`` with ``config.vo_train`` on ``train_data``, validating on ``val_data`` after
     every epoch; returns a summary dict (JSON-serialisable).
@@ -342,6 +343,8 @@ def train(
     afresh and overwrites the directory's checkpoints and ``log.jsonl``. ``max_steps`` stops after that many
     optimizer steps in total (counting those before a resume), writing ``last.pt`` first: an interruption a
     later call resumes exactly. A run that stopped early or finished its epochs returns at once on resume.
+    ``init``: a VO checkpoint whose weights start a fresh run (fine-tuning, e.g. on another house family; its
+    model config must equal ``config.vo``); recorded in the checkpoints, ignored when resuming.
 
     Summary: ``step``, ``epochs_completed``, ``best_epoch`` (0-based, None before a validation), ``best_val_loss``,
     ``stopped_early``, ``interrupted`` (max_steps reached), ``val`` (last validation metrics), ``history`` (one
@@ -379,6 +382,13 @@ def train(
         best_val_loss, best_epoch, epochs_since_best, stopped_early = math.inf, None, 0, False
         history: list[dict[str, Any]] = []
         pending_rng = None
+        if init is not None and state is None:
+            init_state = read_checkpoint(init)
+            init_diffs = config_differences(init_state["config"].get("vo", {}), config.to_dict()["vo"])
+            if init_diffs:
+                raise CheckpointError(f"{init}: its VO model differs ({'; '.join(init_diffs[:4])})")
+            _load_weights(model, init_state, Path(init))
+        init_path = (state.get("init") if state is not None else None) or (str(init) if init is not None else None)
         if state is not None:
             _load_weights(model, state, last_path)
             try:
@@ -397,6 +407,8 @@ def train(
             if world > 1
             else model
         )
+        train_pairs = getattr(train_data, "total_pairs", None) or (len(train_data) if _is_map_style(train_data)
+                                                                   else None)
         collate = partial(
             collate_pairs, modalities=config.vo.modalities, size=(config.vo.input_height, config.vo.input_width)
         )
@@ -436,6 +448,8 @@ def train(
                 "rng": rng,
                 "world_size": world,
                 "seed": tc.seed,
+                "train_pairs": train_pairs,
+                "init": init_path,
             }
 
         log("resume" if state is not None else "start", step=step, epoch=epoch, batches_done=batches_done,
