@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mapless.config import Config, get_preset
 from mapless.errors import MaplessError
 
@@ -135,8 +137,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+SHIPPED = {"vo": "vo_cpu.pt", "policy": "policy_cpu.pt"}
+"""Checkpoints shipped in ``mapless/checkpoints/`` (trained at the cpu preset) that ``mapless demo`` uses."""
+
+
+def shipped_checkpoint(kind: str) -> Path | None:
+    """The shipped checkpoint of ``kind`` ('vo' or 'policy'), or None if this install has none."""
+    path = Path(__file__).resolve().parent / "checkpoints" / SHIPPED[kind]
+    return path if path.is_file() else None
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    from mapless.eval.figures import write_episode_gif
+    from mapless.eval.figures import map_frames, write_episode_gif
     from mapless.eval.runner import evaluate, write_json
     from mapless.task.env import PointNavEnv
     from mapless.task.episodes import generate_split_episodes
@@ -144,28 +156,70 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     config = _config(args)
     out = Path(args.out)
-    print(f"mapless demo: heuristic planner (ground-truth localization), {args.episodes} test episodes of the "
-          f"embedded procedural houses, preset {config.name}", file=sys.stderr)
+    vo_path, policy_path = args.vo_checkpoint, args.policy_checkpoint
+    why = "no trained checkpoints in this install (mapless/checkpoints/)"
+    if vo_path is None and policy_path is None and shipped_checkpoint("vo") and shipped_checkpoint("policy"):
+        if config.name == "cpu":
+            vo_path, policy_path = shipped_checkpoint("vo"), shipped_checkpoint("policy")
+        else:
+            why = f"the shipped checkpoints are for preset 'cpu', not {config.name!r}"
+    elif (vo_path is None) != (policy_path is None):
+        raise MaplessError("mapless demo needs both --vo-checkpoint and --policy-checkpoint, or neither")
     episodes = generate_split_episodes("test", args.episodes, config)
-    env = PointNavEnv(config, episodes, sensors=False, source="procedural test")
-    result = evaluate(env, HeuristicPlanner(env), agent_name="planner", figures_dir=out / "figures")
-    env.close()
+    if vo_path is not None and policy_path is not None:
+        from mapless.agent import PolicyAgent, VOEgomotion
+        from mapless.policy.train import load_policy_checkpoint
+        from mapless.vo.train import load_vo_checkpoint
+
+        policy, policy_config = load_policy_checkpoint(policy_path)
+        vo, vo_config = load_vo_checkpoint(vo_path)
+        _same_camera(str(policy_path), policy_config, config)
+        _same_camera(str(vo_path), vo_config, config)
+        print(f"mapless demo: the VO agent (policy {policy_path}, VO {vo_path} with test-time ensembling; no map, "
+              f"no GPS+Compass) on {args.episodes} test episodes of the embedded procedural houses, preset "
+              f"{config.name}", file=sys.stderr)
+        env = PointNavEnv(config, episodes, source="procedural test")
+
+        def make_agent() -> PolicyAgent:
+            return PolicyAgent(policy, config, VOEgomotion(vo, tta=True))
+
+        name = "vo-tta"
+    else:
+        print(f"mapless demo: {why}; running the heuristic planner (ground-truth localization) on "
+              f"{args.episodes} test episodes instead, preset {config.name}", file=sys.stderr)
+        env = PointNavEnv(config, episodes, source="procedural test")
+
+        def make_agent() -> HeuristicPlanner:
+            return HeuristicPlanner(env)
+
+        name = "planner"
+    result = evaluate(env, make_agent(), agent_name=name, figures_dir=out / "figures")
     write_json(result, out / "result.json")
     print(_summary(result), file=sys.stderr)
-    # The same first episode again with the noisy RGB-D camera on, as the agent would see it.
-    env = PointNavEnv(config, episodes[:1], sensors=True, source="procedural test")
-    agent = HeuristicPlanner(env)
-    obs, _ = env.reset(seed=0, options={"episode_index": 0})
-    rgb, depth, done = [obs["rgb"]], [obs["depth"]], False
+    # Episode 0 again (same seed, so the same run) recording what the agent saw, for the GIF.
+    agent = make_agent()
+    obs, info = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset()
+    rgb, depth, true_xz, done = [obs["rgb"]], [obs["depth"]], [info["pose"][[0, 2]]], False
     while not done:
-        obs, _, terminated, truncated, _ = env.step(agent.act(obs))
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
         rgb.append(obs["rgb"])
         depth.append(obs["depth"])
+        true_xz.append(info["pose"][[0, 2]])
         done = terminated or truncated
+    estimated = None
+    if getattr(agent, "estimated_trajectory_xz", None) is not None:
+        from mapless.geometry import compose
+
+        start = np.array([true_xz[0][0], 0.0, true_xz[0][1], float(env.episodes[0].start_yaw)])
+        estimated = np.array([compose(start, [p[0], 0.0, p[1], 0.0])[[0, 2]] for p in agent.estimated_trajectory_xz])
+    maps = map_frames(env.scene.navgrid, np.array(true_xz), config.camera.height, estimated_xz=estimated,
+                      goal_xz=env.goal_position[[0, 2]])
     env.close()
-    write_episode_gif(rgb, depth, out / "episode_000_rgbd.gif")
-    print(f"wrote {out / 'result.json'}, {len(result['figures'])} figures in {out / 'figures'} and "
-          f"{out / 'episode_000_rgbd.gif'} (noisy RGB | depth)", file=sys.stderr)
+    gif = out / "episode_000.gif"
+    write_episode_gif(rgb, depth, gif, maps=maps)
+    print(f"wrote {out / 'result.json'}, {len(result['figures'])} figures in {out / 'figures'} and {gif} "
+          "(noisy RGB | depth | map: true path blue, estimate orange)", file=sys.stderr)
     return 0
 
 
@@ -373,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--episodes", type=_positive_int, default=5)
     p.add_argument("--out", default="outputs/demo")
+    p.add_argument("--vo-checkpoint", default=None, help="VO checkpoint (default: the shipped one)")
+    p.add_argument("--policy-checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("eval", help="evaluate an agent on an episode set")

@@ -156,6 +156,25 @@ def test_demo_writes_result_and_figures(tmp_path, capsys):
     assert EPISODE_KEYS <= set(result["episodes"][0])
     assert result["figures"] and all(Path(f).read_bytes()[:8] == PNG_MAGIC for f in result["figures"])
     assert all(Path(f).parent == tmp_path / "demo" / "figures" for f in result["figures"])
+    assert (tmp_path / "demo" / "episode_000.gif").read_bytes()[:4] == b"GIF8"
+
+
+def test_demo_runs_the_vo_agent_with_given_checkpoints(tmp_path, capsys):
+    out = tmp_path / "bc"
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "bc", "--out", str(out), "--max-updates", "1",
+                 "--episodes-file", str(tmp_path / "train.json.gz")]) == 0
+    vo = _untrained_vo_checkpoint(tmp_path / "vo.pt")
+    assert main(["demo", "--preset", "tiny", "--episodes", "1", "--out", str(tmp_path / "demo"),
+                 "--vo-checkpoint", str(vo), "--policy-checkpoint", str(out / "last.pt")]) == 0
+    result = strict_json((tmp_path / "demo" / "result.json").read_text())
+    assert result["agent"] == "vo-tta" and "localization_error_m" in result["episodes"][0]
+    from PIL import Image
+
+    gif = Image.open(tmp_path / "demo" / "episode_000.gif")
+    assert gif.size[0] > 2 * 64  # RGB | depth | map panels
+    capsys.readouterr()
+    assert main(["demo", "--preset", "tiny", "--vo-checkpoint", str(vo)]) == 2
+    assert_one_error_line(capsys, "--policy-checkpoint")
 
 
 # -------------------------------------------------------------------------------------------- bad input

@@ -101,14 +101,52 @@ def plot_success_vs_distance(episodes: list[dict], path: str | Path, bins: int =
     _save(fig, path)
 
 
-def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str | Path, fps: int = 8) -> None:
-    """Animated GIF of an episode's observations: RGB (H, W, 3) uint8 beside depth (H, W, 1) in [0, 1] (grey)."""
+def map_frames(grid: NavGrid, true_xz: np.ndarray, height: int, *, estimated_xz: np.ndarray | None = None,
+               goal_xz: np.ndarray | None = None) -> list[np.ndarray]:
+    """Per step t, a (height, W, 3) uint8 top-down map with the true path (blue) and the estimated path (orange)
+    up to t and the goal (red): the map panel of ``write_episode_gif``. Paths are (T, 2) world x-z arrays."""
+    from PIL import Image
+
+    base = grid_image(grid)
+    scale = height / base.shape[0]
+    width = max(1, round(base.shape[1] * scale))
+    base = np.asarray(Image.fromarray(base).resize((width, height), Image.NEAREST))
+
+    def pixel(p: np.ndarray) -> tuple[int, int]:
+        col = (float(p[0]) - grid.origin[0]) / grid.cell_m * scale
+        row = (float(p[1]) - grid.origin[1]) / grid.cell_m * scale
+        return min(max(int(row), 0), height - 1), min(max(int(col), 0), width - 1)
+
+    def dot(img: np.ndarray, p: np.ndarray, color: tuple[int, int, int], r: int = 1) -> None:
+        row, col = pixel(p)
+        img[max(0, row - r):row + r + 1, max(0, col - r):col + r + 1] = color
+
+    frames, canvas = [], base.copy()
+    if goal_xz is not None:
+        dot(canvas, goal_xz, (220, 30, 30), 2)
+    for t in range(len(true_xz)):
+        dot(canvas, true_xz[t], (40, 90, 220))
+        if estimated_xz is not None and t < len(estimated_xz):
+            dot(canvas, estimated_xz[t], (250, 150, 20))
+        frame = canvas.copy()
+        dot(frame, true_xz[t], (0, 0, 0), 2)
+        frames.append(frame)
+    return frames
+
+
+def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str | Path, fps: int = 8,
+                      maps: list[np.ndarray] | None = None) -> None:
+    """Animated GIF of an episode's observations: RGB (H, W, 3) uint8 beside depth (H, W, 1) in [0, 1] (grey) and,
+    if given, a map panel per frame (``map_frames`` with height H)."""
     from PIL import Image
 
     frames = []
-    for color, d in zip(rgb, depth):
+    for t, (color, d) in enumerate(zip(rgb, depth)):
         grey = (np.clip(d[..., 0], 0.0, 1.0) * 255).astype(np.uint8)
-        frames.append(Image.fromarray(np.concatenate([color, np.repeat(grey[..., None], 3, axis=2)], axis=1)))
+        panels = [color, np.repeat(grey[..., None], 3, axis=2)]
+        if maps is not None:
+            panels.append(maps[min(t, len(maps) - 1)])
+        frames.append(Image.fromarray(np.concatenate(panels, axis=1)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.gif")

@@ -1,0 +1,537 @@
+"""Paper-style tables from ``mapless eval`` result JSONs: Table 1 (VO ablation) and Table 2 (transfer).
+
+Only result files are read, never checkpoints, so a report can be rebuilt anywhere the JSONs are. Several results
+that share a table row are seeds: a cell is the mean over seeds of each seed's episode mean, with a 95 % interval
+that is a Student-t interval over the seed means for two or more seeds and the result's own ``aggregate`` interval
+(over episodes) for one seed. Success, SPL and SoftSPL are shown in percent like the paper ("94.0 [92.1, 95.9]"),
+the localization error in metres.
+
+Rows and what goes where:
+
+* Table 1 holds one row per VO variant, keyed by (encoder, embedding, flip_p > 0, swap_p > 0, tta, train_pairs),
+  from VO results evaluated in-domain (``episodes_family`` among the VO's training families) and not fine-tuned,
+  after reference rows for the oracle, planner and gt-policy agents. The embedding is keyed by its value ('fc1' /
+  'fc2', the paper's 1FC / 2FC), not only by whether there is one, so that rows 2 and 3 of the paper stay apart.
+* Table 2 holds, for every VO variant with at least one transfer result (evaluated out of domain, or fine-tuned),
+  one row per (training families, eval family, fine-tuned), in-domain rows included so the drop is visible.
+
+Results of another preset than the majority, unknown agents, duplicates and rows that do not fit a table are
+skipped with a note naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapless.errors import MaplessError
+from mapless.task.metrics import mean_ci95
+
+REFERENCE_AGENTS = ("oracle", "planner", "gt-policy")
+"""Agents with ground-truth localization, shown as Table 1 reference rows in this order."""
+VO_AGENTS = ("vo", "vo-tta")
+REQUIRED_KEYS = ("agent", "aggregate", "episodes")
+ENCODER_ORDER = ("tiny", "resnet18", "resnet50")
+EMBEDDING_ORDER = ("none", "fc1", "fc2")
+EMBEDDING_LABEL = {"none": "", "fc1": "1FC", "fc2": "2FC"}
+CHECK = "✓"
+DASH = "—"
+TABLE1_HEADER = ["Row", "Encoder", "Emb.", "Flip", "Swap", "TTA", "Pairs", "Seeds", "Success", "SPL", "SoftSPL",
+                 "Loc. err (m)"]
+TABLE2_HEADER = ["Train → eval", "VO", "Fine-tuned", "Seeds", "Success", "SPL"]
+DIRECTION_ATTRIBUTES = ("encoder", "embedding", "flip", "swap", "tta", "train_pairs")
+"""The Table 1 key fields, in key order; a direction compares two rows that differ in exactly one."""
+
+# Student-t 0.975 quantiles for df = 1..30 (used when scipy is not importable).
+_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004, 2.262157, 2.228139,
+         2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905, 2.109816, 2.100922, 2.093024, 2.085963,
+         2.079614, 2.073873, 2.068658, 2.063899, 2.059539, 2.055529, 2.051831, 2.048407, 2.045230, 2.042272)
+
+
+@dataclass
+class Table:
+    """A rendered table: string cells for markdown / PNG, and the numbers behind each row for JSON summaries."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    notes: list[str] = field(default_factory=list)
+    data: list[dict[str, Any]] = field(default_factory=list)
+    """One JSON-serialisable dict per row (same order as ``rows``): its attributes, seeds and metric intervals."""
+
+
+# ------------------------------------------------------------------------------------------------ loading
+def load_results(paths: list[str | Path]) -> list[dict[str, Any]]:
+    """Read result JSONs written by ``mapless eval``; each dict gets ``_file`` (the path it came from) for notes.
+
+    Raises ``MaplessError`` naming the file when it cannot be read, is not JSON, or lacks 'agent', 'aggregate',
+    'episodes' (or a VO agent's 'vo' block). A missing ``episodes_family`` (older results) is taken from
+    ``episodes_source`` when that says ``procedural <family> ...``, else left null.
+    """
+    results = []
+    for path in paths:
+        path = Path(path)
+        try:
+            result = json.loads(path.read_text())
+        except OSError as err:
+            raise MaplessError(f"{path}: cannot read result file ({err.strerror or err})") from err
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise MaplessError(f"{path}: not a valid result JSON ({err})") from err
+        if not isinstance(result, dict):
+            raise MaplessError(f"{path}: a result JSON must be an object, got {type(result).__name__}")
+        missing = [k for k in REQUIRED_KEYS if k not in result]
+        if missing:
+            raise MaplessError(f"{path}: result JSON lacks {', '.join(repr(k) for k in missing)} "
+                               f"(is it a 'mapless eval' result?)")
+        if not isinstance(result["aggregate"], dict) or not isinstance(result["episodes"], list):
+            raise MaplessError(f"{path}: 'aggregate' must be an object and 'episodes' a list")
+        if result["agent"] in VO_AGENTS and not isinstance(result.get("vo"), dict):
+            raise MaplessError(f"{path}: agent {result['agent']!r} result has no 'vo' block describing its VO")
+        if "episodes_family" not in result:
+            source = str(result.get("episodes_source") or "").split()
+            result["episodes_family"] = source[1] if len(source) >= 2 and source[0] == "procedural" else None
+        result["_file"] = str(path)
+        results.append(result)
+    return results
+
+
+def _name(result: dict[str, Any], index: int) -> str:
+    return str(result.get("_file", f"result #{index}"))
+
+
+# ------------------------------------------------------------------------------------------------ statistics
+def t975(df: int) -> float:
+    """The 0.975 quantile of Student's t with ``df`` degrees of freedom (scipy when importable)."""
+    try:
+        from scipy.stats import t
+    except ImportError:
+        return _t975_table(df)
+    return float(t.ppf(0.975, df))
+
+
+def _t975_table(df: int) -> float:
+    """Table value for df 1..30; above, the Cornish-Fisher expansion around the normal quantile (error < 1e-4)."""
+    if df < 1:
+        raise ValueError(f"t quantile needs df >= 1, got {df}")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = 1.959963984540054
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+
+
+def _episode_mean(result: dict[str, Any], metric: str) -> float | None:
+    """Mean of ``metric`` over a result's episodes (finite values), else its aggregate mean, else None."""
+    values = [e[metric] for e in result["episodes"] if isinstance(e, dict) and e.get(metric) is not None]
+    x = np.asarray(values, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if len(x):
+        return float(x.mean())
+    agg = result["aggregate"].get(metric)
+    if isinstance(agg, dict) and agg.get("mean") is not None and math.isfinite(agg["mean"]):
+        return float(agg["mean"])
+    return None
+
+
+def seed_interval(results: list[dict[str, Any]], metric: str) -> dict[str, Any] | None:
+    """Mean over seeds of each seed's episode mean of ``metric``, with a 95 % interval; None if no seed has it.
+
+    Two or more seeds: mean +- t(0.975, n - 1) * sd / sqrt(n) over the seed means (sd with ddof 1). One seed: the
+    result's ``aggregate`` interval (over its episodes), or ``mean_ci95`` of its episodes if the aggregate lacks it.
+    """
+    have = [(r, m) for r in results if (m := _episode_mean(r, metric)) is not None]
+    if not have:
+        return None
+    means = np.array([m for _, m in have], dtype=np.float64)
+    n = len(means)
+    mean = float(means.mean())
+    if n >= 2:
+        sd = float(means.std(ddof=1))
+        half = t975(n - 1) * sd / math.sqrt(n)
+        return {"mean": mean, "ci95_low": mean - half, "ci95_high": mean + half, "seeds": n, "sd": sd,
+                "seed_means": means.tolist(), "interval": "t over seeds"}
+    result = have[0][0]
+    agg = result["aggregate"].get(metric)
+    if not (isinstance(agg, dict) and agg.get("ci95_low") is not None and agg.get("ci95_high") is not None):
+        agg = mean_ci95([e[metric] for e in result["episodes"] if e.get(metric) is not None])
+    return {"mean": mean, "ci95_low": float(agg["ci95_low"]), "ci95_high": float(agg["ci95_high"]), "seeds": 1,
+            "sd": None, "seed_means": means.tolist(), "interval": "aggregate over episodes"}
+
+
+def _pct(stat: dict[str, Any] | None) -> str:
+    if stat is None:
+        return DASH
+    return f"{100 * stat['mean']:.1f} [{100 * stat['ci95_low']:.1f}, {100 * stat['ci95_high']:.1f}]"
+
+
+def _metres(stat: dict[str, Any] | None) -> str:
+    if stat is None:
+        return DASH
+    return f"{stat['mean']:.2f} [{stat['ci95_low']:.2f}, {stat['ci95_high']:.2f}]"
+
+
+# ------------------------------------------------------------------------------------------------ selection
+def _vo_key(result: dict[str, Any]) -> tuple:
+    """Table 1 variant key: (encoder, embedding, flip, swap, tta, train_pairs)."""
+    vo = result["vo"]
+    embedding = vo.get("embedding") or "none"
+    if embedding == "fc2" and vo.get("fc_layers") == 1:
+        embedding = "fc1"  # one FC layer: fc2 is the same network as fc1 (see VOConfig.embedding)
+    tta = vo.get("tta")
+    if tta is None:
+        tta = result["agent"] == "vo-tta"
+    return (str(vo.get("encoder")), embedding, (vo.get("flip_p") or 0) > 0, (vo.get("swap_p") or 0) > 0,
+            bool(tta), vo.get("train_pairs"))
+
+
+def _key_sort(key: tuple) -> tuple:
+    """Sort order (encoder, pairs, emb, flip, swap, tta), encoders small to large, unknown pairs first."""
+    encoder, embedding, flip, swap, tta, pairs = key
+    enc = ENCODER_ORDER.index(encoder) if encoder in ENCODER_ORDER else len(ENCODER_ORDER)
+    emb = EMBEDDING_ORDER.index(embedding) if embedding in EMBEDDING_ORDER else len(EMBEDDING_ORDER)
+    return (enc, encoder, -1 if pairs is None else pairs, emb, embedding, flip, swap, tta)
+
+
+def _families(result: dict[str, Any]) -> tuple[str, ...]:
+    return tuple(result["vo"].get("families") or ())
+
+
+def _in_domain(result: dict[str, Any]) -> bool:
+    family = result.get("episodes_family")
+    return family is not None and family in _families(result)
+
+
+def _fine_tuned(result: dict[str, Any]) -> bool:
+    return result["vo"].get("init") is not None
+
+
+def _identity(result: dict[str, Any]) -> tuple:
+    """What makes two results the same run: agent, checkpoints, eval seed, episodes and preset."""
+    vo, policy = result.get("vo") or {}, result.get("policy") or {}
+    return (result["agent"], vo.get("checkpoint"), vo.get("seed"), policy.get("checkpoint"), result.get("seed"),
+            result.get("episodes_family"), result.get("episodes_source"), result.get("num_episodes"),
+            result.get("preset"))
+
+
+def _common(results: list[dict[str, Any]]) -> tuple[list[tuple[int, dict[str, Any]]], list[str], Any]:
+    """Results of the majority preset, known agents, without duplicates; the notes on the rest; the preset."""
+    notes = []
+    presets = Counter(r.get("preset") for r in results)
+    preset = presets.most_common(1)[0][0] if presets else None
+    kept, seen = [], {}
+    for i, r in enumerate(results):
+        name = _name(r, i)
+        if r.get("preset") != preset:
+            notes.append(f"skipped {name}: preset {r.get('preset')!r}, the majority of results is {preset!r}")
+        elif r["agent"] not in REFERENCE_AGENTS + VO_AGENTS:
+            notes.append(f"skipped {name}: unknown agent {r['agent']!r}")
+        elif _identity(r) in seen:
+            notes.append(f"skipped {name}: the same run as {seen[_identity(r)]} (not another seed)")
+        else:
+            seen[_identity(r)] = name
+            kept.append((i, r))
+    return kept, notes, preset
+
+
+def _mixing_notes(label: str, group: list[dict[str, Any]]) -> list[str]:
+    """Notes for a row whose seeds differ in settings the row does not show."""
+    notes = []
+    checks = {"num_episodes": lambda r: r.get("num_episodes"),
+              "flip_p": lambda r: (r.get("vo") or {}).get("flip_p"),
+              "swap_p": lambda r: (r.get("vo") or {}).get("swap_p"),
+              "modalities": lambda r: (r.get("vo") or {}).get("modalities")}
+    for what, get in checks.items():
+        values = sorted({str(get(r)) for r in group})
+        if len(values) > 1:
+            notes.append(f"row {label}: seeds differ in {what} ({', '.join(values)})")
+    return notes
+
+
+def _stats(group: list[dict[str, Any]]) -> dict[str, Any]:
+    return {m: seed_interval(group, m) for m in ("success", "spl", "soft_spl", "localization_error_m")}
+
+
+def _pairs_label(pairs: int | None) -> str:
+    if pairs is None:
+        return "?"
+    if pairs >= 1_000_000:
+        return f"{pairs / 1e6:g}M"
+    if pairs >= 1_000:
+        return f"{pairs / 1e3:g}k"
+    return str(pairs)
+
+
+def _variant_label(key: tuple) -> str:
+    encoder, embedding, flip, swap, tta, pairs = key
+    parts = [encoder, EMBEDDING_LABEL.get(embedding, embedding), "Flip" if flip else "", "Swap" if swap else "",
+             "TTA" if tta else "", _pairs_label(pairs)]
+    return " ".join(p for p in parts if p)
+
+
+def _table1_groups(results: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """Reference groups then VO variant groups (sorted), each {label, key, results, files}; and notes."""
+    kept, notes, _ = _common(results)
+    vo_in, refs = [], []
+    for i, r in kept:
+        name = _name(r, i)
+        if r["agent"] in REFERENCE_AGENTS:
+            refs.append((name, r))
+        elif _fine_tuned(r):
+            notes.append(f"skipped {name}: VO fine-tuned from {r['vo'].get('init')} (Table 2 only)")
+        elif not _in_domain(r):
+            notes.append(f"skipped {name}: VO trained on {'+'.join(_families(r)) or '?'} evaluated on "
+                         f"{r.get('episodes_family') or 'an episodes file'} (out of domain, Table 2 only)")
+        else:
+            vo_in.append((name, r))
+    # One eval family for the whole table, so reference rows and VO rows are measured on the same houses.
+    families = Counter(r.get("episodes_family") for _, r in vo_in) or Counter(r.get("episodes_family")
+                                                                             for _, r in refs)
+    family = families.most_common(1)[0][0] if families else None
+    groups = []
+    for agent in REFERENCE_AGENTS:
+        members = []
+        for name, r in refs:
+            if r["agent"] != agent:
+                continue
+            if r.get("episodes_family") != family:
+                notes.append(f"skipped {name}: {agent} evaluated on {r.get('episodes_family') or 'an episodes file'}"
+                             f", Table 1 is on {family or 'an episodes file'}")
+            else:
+                members.append((name, r))
+        if members:
+            groups.append({"label": agent, "key": None, "agent": agent, "results": [r for _, r in members],
+                           "files": [n for n, _ in members]})
+    by_key: dict[tuple, list] = {}
+    for name, r in vo_in:
+        if r.get("episodes_family") != family:
+            notes.append(f"skipped {name}: in-domain on {r.get('episodes_family')}, Table 1 is on {family}")
+        else:
+            by_key.setdefault(_vo_key(r), []).append((name, r))
+    for key in sorted(by_key, key=_key_sort):
+        members = by_key[key]
+        groups.append({"label": _variant_label(key), "key": key, "agent": "vo", "results": [r for _, r in members],
+                       "files": [n for n, _ in members]})
+    for g in groups:
+        notes.extend(_mixing_notes(g["label"], g["results"]))
+    if family is not None:
+        notes.insert(0, f"evaluated on the {family} family")
+    return groups, notes
+
+
+# ------------------------------------------------------------------------------------------------ tables
+def _yes(flag: bool) -> str:
+    return CHECK if flag else ""
+
+
+def table1(results: list[dict[str, Any]]) -> Table:
+    """Table 1, the VO ablation: reference rows (ground-truth localization), then one row per VO variant."""
+    groups, notes = _table1_groups(results)
+    rows, data = [], []
+    for n, g in enumerate(groups, start=1):
+        stats = _stats(g["results"])
+        if g["key"] is None:
+            cells = [g["label"]] + [DASH] * 6
+            attrs: dict[str, Any] = {"agent": g["agent"]}
+        else:
+            encoder, embedding, flip, swap, tta, pairs = g["key"]
+            cells = [str(n), encoder, EMBEDDING_LABEL.get(embedding, embedding), _yes(flip), _yes(swap), _yes(tta),
+                     _pairs_label(pairs)]
+            attrs = {"agent": "vo", "encoder": encoder, "embedding": embedding, "flip": flip, "swap": swap,
+                     "tta": tta, "train_pairs": pairs}
+        cells += [str(len(g["results"])), _pct(stats["success"]), _pct(stats["spl"]), _pct(stats["soft_spl"]),
+                  _metres(stats["localization_error_m"])]
+        rows.append(cells)
+        data.append({"label": g["label"], **attrs, "seeds": len(g["results"]), "files": g["files"], **stats})
+    return Table(title="Table 1 — VO ablation (in-domain, mean over seeds with 95 % interval, ×100)",
+                 header=list(TABLE1_HEADER), rows=rows, notes=notes, data=data)
+
+
+def table2(results: list[dict[str, Any]]) -> Table:
+    """Table 2, transfer: for each VO variant with a transfer result, train → eval family rows, fine-tuned or not."""
+    kept, notes, _ = _common(results)
+    vo = [(_name(r, i), r) for i, r in kept if r["agent"] in VO_AGENTS]
+    others = Counter(r["agent"] for _, r in kept if r["agent"] not in VO_AGENTS)
+    if others:
+        notes.append("not in Table 2 (no VO): " + ", ".join(f"{n} {a}" for a, n in sorted(others.items())))
+    transfer = {_vo_key(r) for _, r in vo if not _in_domain(r) or _fine_tuned(r)}
+    by_group: dict[tuple, list] = {}
+    for name, r in vo:
+        if _vo_key(r) not in transfer:
+            notes.append(f"not in Table 2: {name} (variant {_variant_label(_vo_key(r))} has no transfer result)")
+            continue
+        eval_label = r.get("episodes_family") or Path(str(r.get("episodes_source") or "episodes file")).name
+        group = (_vo_key(r), _families(r), eval_label, _in_domain(r), _fine_tuned(r))
+        by_group.setdefault(group, []).append((name, r))
+    if not transfer:
+        notes.append("no transfer results (a VO evaluated out of domain or fine-tuned)")
+
+    def order(group: tuple) -> tuple:
+        key, fams, eval_label, in_domain, fine = group
+        return (_key_sort(key), fams, fine, not in_domain, eval_label)
+
+    rows, data = [], []
+    for group in sorted(by_group, key=order):
+        key, fams, eval_label, in_domain, fine = group
+        members = by_group[group]
+        stats = _stats([r for _, r in members])
+        label = f"{'+'.join(fams) or '?'} → {eval_label}"
+        rows.append([label, _variant_label(key), _yes(fine), str(len(members)), _pct(stats["success"]),
+                     _pct(stats["spl"])])
+        data.append({"label": label, "vo": _variant_label(key), "train_families": list(fams), "eval": eval_label,
+                     "in_domain": in_domain, "fine_tuned": fine,
+                     "init": sorted({str(r["vo"].get("init")) for _, r in members}) if fine else [],
+                     "seeds": len(members), "files": [n for n, _ in members],
+                     "success": stats["success"], "spl": stats["spl"]})
+        notes.extend(_mixing_notes(label, [r for _, r in members]))
+    return Table(title="Table 2 — transfer across house families (mean over seeds with 95 % interval, ×100)",
+                 header=list(TABLE2_HEADER), rows=rows, notes=notes, data=data)
+
+
+def _overlap(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
+    if a is None or b is None:
+        return None
+    return bool(a["ci95_low"] <= b["ci95_high"] and b["ci95_low"] <= a["ci95_high"])
+
+
+def _attr_value(attribute: str, value: Any) -> Any:
+    if attribute in ("flip", "swap", "tta"):
+        return "on" if value else "off"
+    return value
+
+
+def directions(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each pair of Table 1 VO rows that differ in exactly one attribute (encoder, embedding, flip, swap, tta,
+    train_pairs): the attribute, from → to (in sort order), Δsuccess and ΔSPL (to minus from, fractions), and
+    whether the two rows' 95 % intervals overlap."""
+    groups = [g for g in _table1_groups(results)[0] if g["key"] is not None]
+    stats = [_stats(g["results"]) for g in groups]
+    out = []
+    for i in range(len(groups)):
+        for j in range(i + 1, len(groups)):
+            a, b = groups[i]["key"], groups[j]["key"]
+            differ = [k for k in range(len(a)) if a[k] != b[k]]
+            if len(differ) != 1:
+                continue
+            k = differ[0]
+            sa, sb = stats[i], stats[j]
+            delta = {m: (sb[m]["mean"] - sa[m]["mean"] if sa[m] and sb[m] else None) for m in ("success", "spl")}
+            out.append({"attribute": DIRECTION_ATTRIBUTES[k], "from": _attr_value(DIRECTION_ATTRIBUTES[k], a[k]),
+                        "to": _attr_value(DIRECTION_ATTRIBUTES[k], b[k]), "from_row": groups[i]["label"],
+                        "to_row": groups[j]["label"], "seeds": [len(groups[i]["results"]), len(groups[j]["results"])],
+                        "delta_success": delta["success"], "delta_spl": delta["spl"],
+                        "success_ci_overlap": _overlap(sa["success"], sb["success"]),
+                        "spl_ci_overlap": _overlap(sa["spl"], sb["spl"])})
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ rendering
+def _md_cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _md_grid(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def to_markdown(table: Table) -> str:
+    """The table as a markdown section: '## title', the grid (or '(no rows)'), then its notes as a list."""
+    lines = [f"## {table.title}", ""]
+    lines += _md_grid(table.header, table.rows) if table.rows else ["(no rows)"]
+    if table.notes:
+        lines += ["", "Notes:"] + [f"- {n}" for n in table.notes]
+    return "\n".join(lines) + "\n"
+
+
+def _directions_markdown(dirs: list[dict[str, Any]]) -> str:
+    def pp(x: float | None) -> str:
+        return DASH if x is None else f"{100 * x:+.1f}"
+
+    def yn(x: bool | None) -> str:
+        return DASH if x is None else ("yes" if x else "no")
+
+    lines = ["## Table 1 directions", "",
+             "Pairs of Table 1 rows that differ in one attribute; Δ = to − from in percentage points; 'overlap' says "
+             "whether the two 95 % intervals overlap (success / SPL).", ""]
+    rows = [[d["attribute"], f"{d['from']} → {d['to']}", f"{d['from_row']} → {d['to_row']}", pp(d["delta_success"]),
+             pp(d["delta_spl"]), f"{yn(d['success_ci_overlap'])} / {yn(d['spl_ci_overlap'])}"] for d in dirs]
+    lines += _md_grid(["Attribute", "From → to", "Rows", "ΔSuccess", "ΔSPL", "Overlap"], rows) if rows else [
+        "(no pairs of rows differ in exactly one attribute)"]
+    return "\n".join(lines) + "\n"
+
+
+def save_png(table: Table, path: str | Path) -> None:
+    """Draw the table as a plain matplotlib figure (title above, header row shaded); written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cells = table.rows or [["(no rows)"] + [""] * (len(table.header) - 1)]
+    widths = [max(len(str(c)) for c in col) for col in zip(table.header, *cells)]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.11 * sum(widths) + 1.0), 0.6 + 0.3 * (len(cells) + 1)))
+    ax.axis("off")
+    grid = ax.table(cellText=cells, colLabels=table.header, loc="center", cellLoc="center",
+                    colWidths=[w / sum(widths) for w in widths])
+    grid.auto_set_font_size(False)
+    grid.set_fontsize(8)
+    for (r, _), cell in grid.get_celld().items():
+        if r == 0:
+            cell.set_facecolor("#dddddd")
+    ax.set_title(table.title, fontsize=9)
+    tmp = path.with_name(path.name + ".tmp.png")
+    try:
+        fig.savefig(tmp, dpi=130, bbox_inches="tight", format="png")
+    finally:
+        plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _jsonable(x: Any) -> Any:
+    """NaN / inf become None, tuples lists, so the summary is standard JSON."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def write_report(paths: list[str | Path], out_dir: str | Path) -> dict[str, Any]:
+    """Read result JSONs and write ``out_dir``/table1.md, table1.png, table2.md, table2.png and report.md (both
+    tables and the Table 1 directions); returns a JSON-serialisable summary with the numbers of every row."""
+    results = load_results(paths)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t1, t2, dirs = table1(results), table2(results), directions(results)
+    files = {}
+    for name, table in (("table1", t1), ("table2", t2)):
+        _write_text(out / f"{name}.md", to_markdown(table))
+        save_png(table, out / f"{name}.png")
+        files[f"{name}_md"], files[f"{name}_png"] = str(out / f"{name}.md"), str(out / f"{name}.png")
+    report = "\n".join(["# mapless report", "", f"From {len(results)} result files.", "", to_markdown(t1),
+                        to_markdown(t2), _directions_markdown(dirs)])
+    _write_text(out / "report.md", report)
+    files["report_md"] = str(out / "report.md")
+    _, _, preset = _common(results)
+    summary = {"preset": preset, "results": len(results), "files": files,
+               "table1": {"title": t1.title, "rows": t1.data, "notes": t1.notes},
+               "table2": {"title": t2.title, "rows": t2.data, "notes": t2.notes},
+               "directions": dirs}
+    return _jsonable(summary)
