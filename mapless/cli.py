@@ -400,6 +400,14 @@ def cmd_bench_ppo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from mapless.eval.report import write_report
+
+    summary = write_report(args.results, args.out)
+    print(json.dumps(summary))
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as one line, like every other input error."""
 
@@ -560,6 +568,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--updates", type=_positive_int, default=6, help="timed PPO updates (the first is excluded)")
     p.add_argument("--repeats", type=_positive_int, default=3, help="timed vector-env runs")
     p.set_defaults(func=cmd_bench_ppo)
+
+    p = sub.add_parser("report", help="paper-style Table 1 / Table 2 (markdown + PNG) from 'mapless eval' JSONs")
+    p.add_argument("results", nargs="+", help="result JSONs written by 'mapless eval --json'")
+    p.add_argument("--out", default="outputs/report", help="folder for table1/table2 .md + .png and report.md")
+    p.set_defaults(func=cmd_report)
     return parser
 
 
