@@ -247,6 +247,14 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vo_export(args: argparse.Namespace) -> int:
+    from mapless.vo.train import export_vo_weights
+
+    out = export_vo_weights(args.checkpoint, args.out)
+    print(json.dumps({"out": str(out), "bytes": out.stat().st_size}))
+    return 0
+
+
 def cmd_policy_export(args: argparse.Namespace) -> int:
     from mapless.policy.train import export_weights
 
@@ -531,6 +539,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)
+    p = vo.add_parser("export", help="write a weights-only copy of a VO checkpoint (to ship)")
+    p.add_argument("checkpoint")
+    p.add_argument("out")
+    p.set_defaults(func=cmd_vo_export)
     p = vo.add_parser("eval", help="per-action translation / rotation MAE of a VO checkpoint")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--data", default="outputs/vo_data")

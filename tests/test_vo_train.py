@@ -31,6 +31,7 @@ from mapless.vo.train import (
     collate_pairs,
     epoch_indices,
     evaluate_vo,
+    export_vo_weights,
     load_vo_checkpoint,
     read_checkpoint,
     setup_distributed,
@@ -285,6 +286,16 @@ def test_load_vo_checkpoint_returns_the_trained_model_and_config(tmp_path):
     assert not model.training and config == replace(FAST, vo_train=replace(FAST.vo_train, seed=5, epochs=1))
     assert evaluate_vo(model, val_data)["loss"] == pytest.approx(summary["val"]["loss"], rel=1e-9, abs=0)
 
+
+
+def test_exported_weights_load_as_the_same_model_and_are_smaller(tmp_path):
+    train(FAST, _pairs(16, seed=11), _pairs(8, seed=12), tmp_path, epochs=1, progress=False)
+    small = export_vo_weights(tmp_path / "last.pt", tmp_path / "ship" / "vo.pt")
+    full, config = load_vo_checkpoint(tmp_path / "last.pt")
+    shipped, shipped_config = load_vo_checkpoint(small)
+    assert shipped_config == config and small.stat().st_size < (tmp_path / "last.pt").stat().st_size
+    for p, q in zip(full.state_dict().values(), shipped.state_dict().values()):
+        assert torch.equal(p, q)
 
 
 def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):

@@ -278,6 +278,17 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return load_checkpoint(path, CHECKPOINT_FORMAT, _REQUIRED_KEYS, "VO", CheckpointError)
 
 
+def export_vo_weights(checkpoint: str | Path, out: str | Path) -> Path:
+    """A small shippable copy of a VO checkpoint: weights, config, step, history, no optimizer or RNG state."""
+    state = read_checkpoint(checkpoint)
+    small = {k: v for k, v in state.items() if k not in ("optimizer", "rng")}
+    small.update(optimizer={}, rng=[])
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, small)
+    return out
+
+
 def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
     """The VO model (eval mode, on ``device``) and the full Config of a ``last.pt`` / ``best.pt`` file."""
     path = Path(path)
