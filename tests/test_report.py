@@ -95,6 +95,7 @@ def test_table1_groups_seeds_with_a_t_interval(tmp_path):
     assert row["spl"]["mean"] == pytest.approx(0.71)
     assert t.rows[1][7:9] == ["3", f"92.0 [{100 * (0.92 - half):.1f}, {100 * (0.92 + half):.1f}]"]
     assert t.rows[1][11] == "0.30 [0.30, 0.30]"
+    assert [row[0] for row in t.rows] == ["planner", "1", "2", "3"]
     # The out-of-domain, fine-tuned, other-family reference and other-preset results are named in the notes.
     notes = "\n".join(t.notes)
     for skipped, why in (("r06_oracle", "office"), ("r07_vo", "preset 'tiny'"), ("r08_vo", "out of domain"),
@@ -112,6 +113,13 @@ def test_single_seed_uses_the_aggregate_interval(tmp_path):
     assert planner[:8] == ["planner", "—", "—", "—", "—", "—", "—", "1"]
     assert planner[8] == "98.0 [95.0, 99.5]"
     assert planner[11] == "—"  # no localization error without an estimate
+
+
+def test_few_seeds_keep_rates_inside_0_1(tmp_path):
+    results = [result("vo", s, 0.5, seed=i, vo={}) for i, s in enumerate((0.9, 1.0))]
+    stat = table1(load_results(write(tmp_path, results))).data[0]["success"]
+    assert stat["mean"] == pytest.approx(0.95) and stat["ci95_high"] == 1.0
+    assert stat["ci95_low"] == pytest.approx(0.95 - 12.706205 * math.sqrt(0.005) / math.sqrt(2), abs=1e-5)
 
 
 def test_t_table_matches_scipy():
@@ -136,7 +144,7 @@ def test_markdown_has_header_and_cells(tmp_path):
     t = table1(load_results(write(tmp_path, ablation())))
     md = to_markdown(t)
     assert "| Row | Encoder | Emb. | Flip | Swap | TTA | Pairs | Seeds | Success | SPL | SoftSPL | Loc. err (m) |" in md
-    assert "| 2 | resnet18 | 2FC | ✓ |  |  | 500k | 3 | 92.0 [" in md
+    assert "| 1 | resnet18 | 2FC | ✓ |  |  | 500k | 3 | 92.0 [" in md
     assert "98.0 [95.0, 99.5]" in md
     assert md.startswith("## Table 1")
 

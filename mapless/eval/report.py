@@ -139,11 +139,13 @@ def _episode_mean(result: dict[str, Any], metric: str) -> float | None:
     return None
 
 
-def seed_interval(results: list[dict[str, Any]], metric: str) -> dict[str, Any] | None:
+def seed_interval(results: list[dict[str, Any]], metric: str,
+                  bounds: tuple[float, float] = (-math.inf, math.inf)) -> dict[str, Any] | None:
     """Mean over seeds of each seed's episode mean of ``metric``, with a 95 % interval; None if no seed has it.
 
-    Two or more seeds: mean +- t(0.975, n - 1) * sd / sqrt(n) over the seed means (sd with ddof 1). One seed: the
-    result's ``aggregate`` interval (over its episodes), or ``mean_ci95`` of its episodes if the aggregate lacks it.
+    Two or more seeds: mean +- t(0.975, n - 1) * sd / sqrt(n) over the seed means (sd with ddof 1), clipped to
+    ``bounds`` (a rate cannot leave [0, 1], however few the seeds). One seed: the result's ``aggregate`` interval
+    (over its episodes), or ``mean_ci95`` of its episodes if the aggregate lacks it.
     """
     have = [(r, m) for r in results if (m := _episode_mean(r, metric)) is not None]
     if not have:
@@ -154,7 +156,8 @@ def seed_interval(results: list[dict[str, Any]], metric: str) -> dict[str, Any] 
     if n >= 2:
         sd = float(means.std(ddof=1))
         half = t975(n - 1) * sd / math.sqrt(n)
-        return {"mean": mean, "ci95_low": mean - half, "ci95_high": mean + half, "seeds": n, "sd": sd,
+        return {"mean": mean, "ci95_low": max(bounds[0], mean - half), "ci95_high": min(bounds[1], mean + half),
+                "seeds": n, "sd": sd,
                 "seed_means": means.tolist(), "interval": "t over seeds"}
     result = have[0][0]
     agg = result["aggregate"].get(metric)
@@ -254,7 +257,8 @@ def _mixing_notes(label: str, group: list[dict[str, Any]]) -> list[str]:
 
 
 def _stats(group: list[dict[str, Any]]) -> dict[str, Any]:
-    return {m: seed_interval(group, m) for m in ("success", "spl", "soft_spl", "localization_error_m")}
+    rates = {m: seed_interval(group, m, (0.0, 1.0)) for m in ("success", "spl", "soft_spl")}
+    return {**rates, "localization_error_m": seed_interval(group, "localization_error_m", (0.0, math.inf))}
 
 
 def _pairs_label(pairs: int | None) -> str:
@@ -290,8 +294,7 @@ def _table1_groups(results: list[dict[str, Any]]) -> tuple[list[dict[str, Any]],
         else:
             vo_in.append((name, r))
     # One eval family for the whole table, so reference rows and VO rows are measured on the same houses.
-    families = Counter(r.get("episodes_family") for _, r in vo_in) or Counter(r.get("episodes_family")
-                                                                             for _, r in refs)
+    families = Counter(r.get("episodes_family") for _, r in (vo_in or refs))
     family = families.most_common(1)[0][0] if families else None
     groups = []
     for agent in REFERENCE_AGENTS:
@@ -333,15 +336,17 @@ def table1(results: list[dict[str, Any]]) -> Table:
     """Table 1, the VO ablation: reference rows (ground-truth localization), then one row per VO variant."""
     groups, notes = _table1_groups(results)
     rows, data = [], []
-    for n, g in enumerate(groups, start=1):
+    number = 0  # VO rows are numbered 1, 2, ... like the paper's; reference rows carry their agent name
+    for g in groups:
         stats = _stats(g["results"])
         if g["key"] is None:
             cells = [g["label"]] + [DASH] * 6
             attrs: dict[str, Any] = {"agent": g["agent"]}
         else:
             encoder, embedding, flip, swap, tta, pairs = g["key"]
-            cells = [str(n), encoder, EMBEDDING_LABEL.get(embedding, embedding), _yes(flip), _yes(swap), _yes(tta),
-                     _pairs_label(pairs)]
+            number += 1
+            cells = [str(number), encoder, EMBEDDING_LABEL.get(embedding, embedding), _yes(flip), _yes(swap),
+                     _yes(tta), _pairs_label(pairs)]
             attrs = {"agent": "vo", "encoder": encoder, "embedding": embedding, "flip": flip, "swap": swap,
                      "tta": tta, "train_pairs": pairs}
         cells += [str(len(g["results"])), _pct(stats["success"]), _pct(stats["spl"]), _pct(stats["soft_spl"]),
@@ -458,8 +463,8 @@ def _directions_markdown(dirs: list[dict[str, Any]]) -> str:
         return DASH if x is None else ("yes" if x else "no")
 
     lines = ["## Table 1 directions", "",
-             "Pairs of Table 1 rows that differ in one attribute; Δ = to − from in percentage points; 'overlap' says "
-             "whether the two 95 % intervals overlap (success / SPL).", ""]
+             "Pairs of Table 1 rows that differ in one attribute; Δ = to − from in percentage points; 'overlap' "
+             "says whether the two 95 % intervals overlap (success / SPL).", ""]
     rows = [[d["attribute"], f"{d['from']} → {d['to']}", f"{d['from_row']} → {d['to_row']}", pp(d["delta_success"]),
              pp(d["delta_spl"]), f"{yn(d['success_ci_overlap'])} / {yn(d['spl_ci_overlap'])}"] for d in dirs]
     lines += _md_grid(["Attribute", "From → to", "Rows", "ΔSuccess", "ΔSPL", "Overlap"], rows) if rows else [
