@@ -8,16 +8,19 @@ one; it is read on CPU with ``torch.load(weights_only=True)``, so a file holding
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import pickle
 import random
+import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 from mapless.errors import MaplessError
 
@@ -127,3 +130,45 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def all_rng_states(world_size: int, generators: Mapping[str, torch.Generator] | None = None) -> list[dict[str, Any]]:
+    """Every rank's ``rng_state`` in rank order (a collective when world_size > 1), for a checkpoint."""
+    mine = rng_state(generators)
+    if world_size == 1:
+        return [mine]
+    states: list[Any] = [None] * world_size
+    dist.all_gather_object(states, mine)
+    return states
+
+
+class RunLog:
+    """A training run's logs in ``out_dir``: JSON lines (``log.jsonl``, one strict-JSON object per event with its
+    time) and TensorBoard events (``tb/``). ``enabled=False`` (ranks other than 0) writes nothing. ``append`` keeps
+    the lines of the run being resumed; TensorBoard drops events past ``purge_step``."""
+
+    def __init__(self, out_dir: Path, *, append: bool, purge_step: int, enabled: bool = True) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.file = self.writer = None
+        if enabled:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            self.file = open(out_dir / "log.jsonl", "a" if append else "w", encoding="utf-8")
+            self.writer = SummaryWriter(str(out_dir / "tb"), purge_step=purge_step)
+
+    def event(self, event: str, **fields: Any) -> None:
+        """Append one JSON line ``{"event": event, "time": ..., **fields}``."""
+        if self.file is not None:
+            self.file.write(json.dumps(json_safe({"event": event, "time": time.time(), **fields})) + "\n")
+            self.file.flush()
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        """A TensorBoard scalar (finite values only)."""
+        if self.writer is not None and math.isfinite(value):
+            self.writer.add_scalar(tag, value, step)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        if self.file is not None:
+            self.file.close()

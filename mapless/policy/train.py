@@ -27,7 +27,6 @@ least a quarter of ``rollout_steps``): stragglers do not hold up the update. Onl
 
 from __future__ import annotations
 
-import json
 import math
 import random
 import sys
@@ -43,15 +42,15 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mapless.checkpoint import (
     CheckpointError,
+    RunLog,
+    all_rng_states,
     config_differences,
     json_safe,
     load_checkpoint,
-    rng_state,
     save_checkpoint,
     set_rng_state,
 )
@@ -357,7 +356,7 @@ def train_policy(
     last_path, log_path = out_dir / "last.pt", out_dir / "log.jsonl"
     info, owns_group = setup_distributed(device)
     rank, world, device = info.rank, info.world_size, info.device
-    writer = log_file = envs = None
+    run_log = envs = None
     try:
         state = None
         if resume and last_path.exists():
@@ -400,24 +399,13 @@ def train_policy(
         budget = stage_budget(config, stage)
         expert = tc.expert if stage != "ppo" else None
 
-        if info.is_main:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            log_file = open(log_path, "a" if state is not None else "w", encoding="utf-8")
-            writer = SummaryWriter(str(out_dir / "tb"), purge_step=update)
-
-        def log(event: str, **fields: Any) -> None:
-            if log_file is not None:
-                log_file.write(json.dumps(json_safe({"event": event, "time": time.time(), **fields})) + "\n")
-                log_file.flush()
+        run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main)
+        log = run_log.event
 
         def snapshot() -> dict[str, Any]:
-            rng = [rng_state({"sampling": generator})]
-            if world > 1:
-                rng = [None] * world
-                dist.all_gather_object(rng, rng_state({"sampling": generator}))
             return {"format": CHECKPOINT_FORMAT, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                     "config": config.to_dict(), "stage": stage, "update": update, "env_steps": env_steps,
-                    "rng": rng, "world_size": world, "seed": tc.seed}
+                    "rng": all_rng_states(world, {"sampling": generator}), "world_size": world, "seed": tc.seed}
 
         log("resume" if state is not None else "start", stage=stage, update=update, env_steps=env_steps,
             world_size=world, init=None if init is None else str(init), config=config.to_dict())
@@ -493,10 +481,8 @@ def train_policy(
                     spl=float(np.mean([f["spl"] for f in recent])) if recent else math.nan,
                 )
                 log("update", stage=stage, update=update, env_steps=env_steps, **last)
-                if writer is not None:
-                    for k, v in last.items():
-                        if math.isfinite(v):
-                            writer.add_scalar(f"{stage}/{k}", v, env_steps)
+                for k, v in last.items():
+                    run_log.scalar(f"{stage}/{k}", v, env_steps)
                 bar.set_postfix(success=f"{last['success']:.2f}", spl=f"{last['spl']:.2f}",
                                 sps=f"{last['env_steps_per_s']:.0f}")
             if update % tc.checkpoint_every == 0 or env_steps >= budget or update == max_updates:
@@ -510,10 +496,8 @@ def train_policy(
     finally:
         if envs is not None:
             envs.close()
-        if writer is not None:
-            writer.close()
-        if log_file is not None:
-            log_file.close()
+        if run_log is not None:
+            run_log.close()
         if owns_group:
             dist.destroy_process_group()
 

@@ -41,7 +41,6 @@ stderr).
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import random
 import sys
@@ -59,15 +58,15 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler, IterableDataset
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mapless.checkpoint import (
     CheckpointError,
+    RunLog,
+    all_rng_states,
     config_differences,
     json_safe,
     load_checkpoint,
-    rng_state,
     save_checkpoint,
     set_rng_state,
 )
@@ -368,7 +367,7 @@ def train(
     last_path, best_path, log_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "log.jsonl"
     info, owns_group = setup_distributed(device)
     rank, world, device = info.rank, info.world_size, info.device
-    writer = log_file = None
+    run_log = None
     try:
         # Resume state, validated before anything is written.
         state = None
@@ -425,24 +424,14 @@ def train(
         )
 
         # Logs (rank 0 only): JSON lines appended on resume; TensorBoard drops events past the resumed step.
-        if info.is_main:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            if state is None:
-                best_path.unlink(missing_ok=True)
-            log_file = open(log_path, "a" if state is not None else "w", encoding="utf-8")
-            writer = SummaryWriter(str(out_dir / "tb"), purge_step=step)
-
-        def log(event: str, **fields: Any) -> None:
-            if log_file is not None:
-                log_file.write(json.dumps(json_safe({"event": event, "time": time.time(), **fields})) + "\n")
-                log_file.flush()
+        if info.is_main and state is None:
+            best_path.unlink(missing_ok=True)
+        run_log = RunLog(out_dir, append=state is not None, purge_step=step, enabled=info.is_main)
+        log = run_log.event
 
         def snapshot() -> dict[str, Any]:
             """The checkpoint of this moment; a collective under DDP (every rank's RNG states go to rank 0)."""
-            rng = [rng_state({"augment": aug_rng})]
-            if world > 1:
-                rng = [None] * world
-                dist.all_gather_object(rng, rng_state({"augment": aug_rng}))
+            rng = all_rng_states(world, {"augment": aug_rng})
             return {
                 "format": CHECKPOINT_FORMAT,
                 "model": model.state_dict(),
@@ -498,9 +487,8 @@ def train(
                     mean_loss = mean_over_ranks(running_loss / running_steps, world)
                     rate = running_steps * tc.batch_size * world / (time.perf_counter() - running_time)
                     log("train", step=step, epoch=epoch, loss=mean_loss, pairs_per_s=rate)
-                    if writer is not None:
-                        writer.add_scalar("train/loss", mean_loss, step)
-                        writer.add_scalar("train/pairs_per_s", rate, step)
+                    run_log.scalar("train/loss", mean_loss, step)
+                    run_log.scalar("train/pairs_per_s", rate, step)
                     bar.set_postfix(loss=f"{mean_loss:.4g}")
                     running_loss, running_steps, running_time = torch.zeros((), device=device), 0, time.perf_counter()
                 if step % tc.checkpoint_every == 0 or step == max_steps:
@@ -526,9 +514,8 @@ def train(
             stopped_early = epochs_since_best >= tc.patience
             history.append({"epoch": epoch, "step": step, "val": metrics, "best": improved})
             log("val", step=step, epoch=epoch, best=improved, best_epoch=best_epoch, **metrics)
-            if writer is not None:
-                for tag, value in _scalars("val", metrics):
-                    writer.add_scalar(tag, value, step)
+            for tag, value in _scalars("val", metrics):
+                run_log.scalar(tag, value, step)
             epoch += 1
             batches_done = 0
             ckpt = snapshot()
@@ -558,9 +545,7 @@ def train(
         log("end", **{k: v for k, v in summary.items() if k not in ("history", "config")})
         return json_safe(summary)
     finally:
-        if writer is not None:
-            writer.close()
-        if log_file is not None:
-            log_file.close()
+        if run_log is not None:
+            run_log.close()
         if owns_group:
             dist.destroy_process_group()
