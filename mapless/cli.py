@@ -52,6 +52,13 @@ def _summary(result: dict[str, Any]) -> str:
     return "  ".join(parts)
 
 
+def _set_threads(threads: int) -> None:
+    """Torch intra-op threads of an evaluation (batch 1: one thread is fastest on a busy CPU)."""
+    import torch
+
+    torch.set_num_threads(threads)
+
+
 def _describe_policy(path: str) -> dict[str, Any]:
     """What a result JSON records of its policy checkpoint (for reports)."""
     from mapless.policy.train import read_policy_checkpoint
@@ -90,6 +97,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     config = _config(args)
     episodes, source = _episodes(args, config)
     oracle = args.agent in ("oracle", "planner")
+    _set_threads(args.threads)
     policy = vo = None
     if args.agent in ("gt-policy", "vo"):
         from mapless.policy.train import load_policy_checkpoint
@@ -155,6 +163,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from mapless.task.oracles import HeuristicPlanner
 
     config = _config(args)
+    _set_threads(1)
     out = Path(args.out)
     vo_path, policy_path = args.vo_checkpoint, args.policy_checkpoint
     why = "no trained checkpoints in this install (mapless/checkpoints/)"
@@ -457,6 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy checkpoint (--agent gt-policy / vo)")
     p.add_argument("--vo-checkpoint", default=None, help="VO checkpoint (--agent vo)")
     p.add_argument("--tta", action="store_true", help="VO test-time ensembling (Flip + Swap)")
+    p.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1: batch-1 inference)")
     p.add_argument("--sample", action="store_true", help="sample the policy's actions instead of the argmax")
     p.add_argument("--json", default="-", help="result JSON path ('-' = stdout)")
     p.add_argument("--figures", default=None, help="folder for top-down maps (default: next to --json)")
