@@ -46,7 +46,7 @@ def _rollout(t: int = 6, n: int = 4, seed: int = 0) -> Rollout:
     return Rollout(
         visual=torch.rand(t, n, 1, h, w, generator=g), goal=torch.rand(t, n, 2, generator=g),
         prev_action=torch.randint(-1, 4, (t, n), generator=g), masks=masks,
-        actions=torch.randint(0, 4, (t, n), generator=g), learner=torch.ones(t, n, dtype=torch.bool),
+        actions=torch.randint(0, 4, (t, n), generator=g),
         expert=torch.randint(0, 4, (t, n), generator=g), log_probs=-torch.rand(t, n, generator=g) - 1,
         values=torch.randn(t, n, generator=g), rewards=torch.randn(t, n, generator=g),
         dones=masks.roll(-1, 0) == 0, state0=torch.randn(4, n, 32, generator=g), last_value=torch.randn(n, generator=g))

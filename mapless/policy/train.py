@@ -97,8 +97,6 @@ class Rollout:
     """(T, N) float32, 0 where step t starts an episode."""
     actions: torch.Tensor
     """(T, N) long, executed actions."""
-    learner: torch.Tensor
-    """(T, N) bool, whether the executed action was the learner's own (PPO's log-probs are only valid there)."""
     expert: torch.Tensor
     """(T, N) long, the expert's action for the step's observation (-1 without an expert)."""
     log_probs: torch.Tensor
@@ -166,7 +164,7 @@ class Collector:
         pre-emption). Returns the rollout and the final infos of the episodes that ended."""
         n, dev = self.num_envs, self.device
         rec: dict[str, list[torch.Tensor]] = {k: [] for k in (
-            "visual", "goal", "prev_action", "masks", "actions", "learner", "expert", "log_probs", "values",
+            "visual", "goal", "prev_action", "masks", "actions", "expert", "log_probs", "values",
             "rewards", "dones")}
         state0 = self.state.clone()
         finished: list[dict[str, Any]] = []
@@ -180,11 +178,10 @@ class Collector:
             if bool((use_expert & (self.expert < 0)).any()):
                 raise RuntimeError("the collector executes expert actions but the envs give no expert labels")
             executed = torch.where(use_expert, self.expert, actions)
-            learner = ~use_expert
             obs, rewards, terminated, truncated, infos = self.envs.step(executed.numpy())
             dones = torch.from_numpy(terminated | truncated)
             for key, value in (("visual", self.visual), ("goal", goal), ("prev_action", self.prev_action),
-                               ("masks", self.masks), ("actions", executed), ("learner", learner),
+                               ("masks", self.masks), ("actions", executed),
                                ("expert", self.expert), ("log_probs", log_probs), ("values", values),
                                ("rewards", torch.from_numpy(rewards).float()), ("dones", dones)):
                 rec[key].append(value)
