@@ -242,6 +242,8 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every}
     config = replace(config, policy_train=replace(config.policy_train,
                                                   **{k: v for k, v in overrides.items() if v is not None}))
+    if args.terminal_reward:
+        config = replace(config, task=replace(config.task, terminal_reward_measure=args.terminal_reward))
     path = Path(args.episodes_file) if args.episodes_file else None
     if path is not None and path.exists():
         episodes = load_episodes(path)
@@ -486,6 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file")
     p.add_argument("--max-updates", type=_positive_int, default=None, help="stop (checkpointed) after this many")
     p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints")
+    p.add_argument("--terminal-reward", choices=("success", "spl"), default=None,
+                   help="terminal reward 2.5 x Success (default) or 2.5 x SPL (the paper's last stage)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=None)
     p.set_defaults(func=cmd_policy_train)
