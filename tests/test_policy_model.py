@@ -12,10 +12,10 @@ from mapless.policy.model import PolicyNet, encode_goal, preprocess
 from mapless.policy.train import build_policy
 
 
-@pytest.mark.parametrize("config", [TINY, CPU], ids=lambda c: c.name)
+@pytest.mark.parametrize("config", [TINY, CPU, PAPER], ids=lambda c: c.name)
 def test_forward_shapes(config):
     model = build_policy(config)
-    t, n = 3, 2
+    t, n = (3, 2) if config is not PAPER else (2, 1)
     h, w = model.input_hw
     logits, values, state = model(torch.rand(t, n, 1, h, w), torch.rand(t, n, 2), torch.zeros(t, n, dtype=torch.long),
                                   torch.ones(t, n), model.initial_state(n))
