@@ -101,6 +101,10 @@ class PolicyNet(nn.Module):
         self.critic = nn.Linear(config.rnn_hidden, 1)
         nn.init.orthogonal_(self.critic.weight)
         nn.init.zeros_(self.critic.bias)
+        # Channels-last convolutions: measured 1.5-1.8x faster forward + backward of the cpu encoder on one
+        # thread (oneDNN's NHWC kernels, and max-pool avoids its slow NCHW path).
+        self.encoder.to(memory_format=torch.channels_last)
+        self.compression.to(memory_format=torch.channels_last)
 
     @property
     def state_shape(self) -> tuple[int, int]:
@@ -116,6 +120,7 @@ class PolicyNet(nn.Module):
                  masks: torch.Tensor) -> torch.Tensor:
         """Per-step LSTM inputs (B, rnn_in) of flat batches: visual (B, C, h, w), goal (B, 2), prev_action (B,)
         long in -1..3 (-1 = none), masks (B,) float (0 at an episode start)."""
+        visual = visual.contiguous(memory_format=torch.channels_last)
         v = self.visual_fc(torch.flatten(self.compression(self.encoder(visual)), 1))
         g = self.goal_fc(encode_goal(goal))
         index = ((prev_action.long() + 1) * masks.long()).clamp(min=0)
