@@ -351,6 +351,10 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
     from mapless.vo.train import train
 
     config = _with_families(_config(args), args.families)
+    if args.bf16:
+        from dataclasses import replace
+
+        config = replace(config, vo_train=replace(config.vo_train, bf16=True))
     if args.online:
         train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
     else:
@@ -550,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--online-pairs", type=_positive_int, default=100_000, help="online pairs per epoch")
     p.add_argument("--families", default=None, help="house families of the data, comma-separated (default: preset)")
     p.add_argument("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast forward (2x faster on AMX CPUs)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)

@@ -296,6 +296,9 @@ class VOTrainConfig:
     """Log the training loss every this many optimizer steps."""
     num_workers: int = 0
     """DataLoader worker processes per rank."""
+    bf16: bool = False
+    """Run the training forward pass under bfloat16 autocast (weights, optimizer and loss stay float32): measured
+    2x faster steps on CPUs with AMX-BF16 (this project's VMs); validation always runs in float32."""
     seed: int = 0
     """Base seed: shuffling uses it as is (equal on every rank); dropout and augmentation use seed + rank."""
 

@@ -446,3 +446,15 @@ def test_two_process_ddp_matches_one_process_with_the_full_batch(tmp_path):
     lr = config.vo_train.lr
     for (name, p), q in zip(single_model.named_parameters(), ddp_model.parameters()):
         assert torch.allclose(p, q, rtol=0, atol=0.05 * lr), name
+
+
+def test_bf16_autocast_trains_close_to_float32(tmp_path):
+    """bf16 changes the rounding of each step, not the optimisation: 20 steps land near the float32 run."""
+    data, val = _pairs(64, seed=30), _pairs(16, seed=31)
+    base = replace(TINY, vo=replace(TINY.vo, dropout=0.0), vo_train=replace(TINY.vo_train, batch_size=16, lr=3e-4))
+    fp32 = train(base, data, val, tmp_path / "fp32", epochs=5, progress=False)
+    bf16 = train(replace(base, vo_train=replace(base.vo_train, bf16=True)), data, val, tmp_path / "bf16", epochs=5,
+                 progress=False)
+    assert fp32["step"] == bf16["step"] == 20
+    assert bf16["val"]["loss"] == pytest.approx(fp32["val"]["loss"], rel=0.1)
+    assert bf16["val"]["loss"] < bf16["history"][0]["val"]["loss"]  # it learns

@@ -82,8 +82,10 @@ CHECKPOINT_FORMAT = "mapless.vo.checkpoint/1"
 ACTION_NAMES = ("forward", "left", "right")
 """Metric groups of the VO action indices 0, 1, 2 (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)."""
 
-RESUMABLE_FIELDS = ("epochs", "patience", "min_delta", "val_tta", "checkpoint_every", "log_every", "num_workers")
-"""``VOTrainConfig`` fields a resume may change: they bound, stop or report the run but do not alter its steps."""
+RESUMABLE_FIELDS = ("epochs", "patience", "min_delta", "val_tta", "checkpoint_every", "log_every", "num_workers",
+                    "bf16")
+"""``VOTrainConfig`` fields a resume may change: they bound, stop, report or speed up the run (bf16 changes only the
+rounding of its steps)."""
 
 OTHER_STAGES = ("policy", "policy_train")
 """Config sections of other stages: a VO checkpoint's resume ignores them."""
@@ -472,8 +474,9 @@ def train(
                 aug = random_augment(
                     PairBatch(*split_pair(pair), action + MOVE_FORWARD, egomotion), aug_rng, tc.flip_p, tc.swap_p
                 )
-                pred = ddp_model(torch.cat([aug.frames_t, aug.frames_t1], dim=1), vo_action(aug.action))
-                loss = F.mse_loss(pred, aug.egomotion)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.bf16):
+                    pred = ddp_model(torch.cat([aug.frames_t, aug.frames_t1], dim=1), vo_action(aug.action))
+                loss = F.mse_loss(pred.float(), aug.egomotion)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
