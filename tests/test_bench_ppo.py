@@ -1,0 +1,18 @@
+"""bench_ppo smoke test on TINY: both rates measured in one run, the ratio consistent with them."""
+
+from __future__ import annotations
+
+import json
+import statistics
+
+from mapless.eval.bench_ppo import bench_ppo
+
+
+def test_bench_ppo_tiny_reports_both_rates_and_their_ratio():
+    result = json.loads(json.dumps(bench_ppo("tiny", updates=3, repeats=2)))
+    assert result["preset"] == "tiny" and result["target_ratio"] == 0.5
+    assert len(result["vector_env_runs"]) == 2 and all(r > 0 for r in result["vector_env_runs"])
+    assert len(result["ppo_updates"]) == 3  # 3 timed updates after an excluded warm-up update
+    assert result["ppo_env_steps_per_s"] == statistics.median(result["ppo_updates"])
+    assert abs(result["ratio"] - result["ppo_env_steps_per_s"] / result["vector_env_steps_per_s"]) < 1e-12
+    assert result["ppo_collect_s_median"] > 0 and result["ppo_update_s_median"] > 0
