@@ -239,7 +239,8 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     from mapless.task.episodes import generate_split_episodes, load_episodes, save_episodes
 
     config = _config(args)
-    overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every}
+    overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
+                 "dagger_beta_start": args.beta_start, "dagger_beta_end": args.beta_end}
     config = replace(config, policy_train=replace(config.policy_train,
                                                   **{k: v for k, v in overrides.items() if v is not None}))
     if args.terminal_reward:
@@ -492,6 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file")
     p.add_argument("--max-updates", type=_positive_int, default=None, help="stop (checkpointed) after this many")
     p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints")
+    p.add_argument("--beta-start", type=float, default=None, help="dagger: expert probability at the stage start")
+    p.add_argument("--beta-end", type=float, default=None, help="dagger: expert probability at the stage end")
     p.add_argument("--terminal-reward", choices=("success", "spl"), default=None,
                    help="terminal reward 2.5 x Success (default) or 2.5 x SPL (the paper's last stage)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
