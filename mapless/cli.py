@@ -241,8 +241,11 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     config = _config(args)
     overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
                  "dagger_beta_start": args.beta_start, "dagger_beta_end": args.beta_end}
-    config = replace(config, policy_train=replace(config.policy_train,
-                                                  **{k: v for k, v in overrides.items() if v is not None}))
+    try:
+        config = replace(config, policy_train=replace(config.policy_train,
+                                                      **{k: v for k, v in overrides.items() if v is not None}))
+    except ValueError as err:
+        raise MaplessError(f"policy train: {err}") from err
     if args.terminal_reward:
         config = replace(config, task=replace(config.task, terminal_reward_measure=args.terminal_reward))
     path = Path(args.episodes_file) if args.episodes_file else None

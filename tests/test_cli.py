@@ -368,3 +368,10 @@ def test_eval_vo_agent_reports_localization_error_and_gt_has_none(tmp_path, caps
     assert main(["eval", "--preset", "cpu", "--agent", "vo", "--policy-checkpoint", str(out / "last.pt"),
                  "--vo-checkpoint", str(vo), "--episodes", "1"]) == 2
     assert_one_error_line(capsys, str(out / "last.pt"), "tiny")
+
+
+def test_policy_train_with_an_invalid_beta_is_one_error_line(tmp_path, capsys):
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "dagger", "--out", str(tmp_path / "d"),
+                 "--beta-start", "1.5"]) == 2
+    assert_one_error_line(capsys, "beta")
+    assert not (tmp_path / "d").exists()
