@@ -66,6 +66,13 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     return state
 
 
+def half_weights(weights: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``weights`` with every float32/float64 tensor stored as float16 (half the bytes of a shipped checkpoint).
+    ``load_state_dict`` copies them back into the model's float32 parameters; integer tensors are kept."""
+    return {k: v.to(torch.float16) if v.is_floating_point() and v.dtype != torch.float16 else v
+            for k, v in weights.items()}
+
+
 def plain(value: Any) -> Any:
     """Tuples as lists, recursively, so configs from ``asdict`` and from ``torch.load`` compare alike."""
     if isinstance(value, dict):

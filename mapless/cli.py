@@ -265,7 +265,7 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
 def cmd_vo_export(args: argparse.Namespace) -> int:
     from mapless.vo.train import export_vo_weights
 
-    out = export_vo_weights(args.checkpoint, args.out)
+    out = export_vo_weights(args.checkpoint, args.out, fp16=args.fp16)
     print(json.dumps({"out": str(out), "bytes": out.stat().st_size}))
     return 0
 
@@ -273,7 +273,7 @@ def cmd_vo_export(args: argparse.Namespace) -> int:
 def cmd_policy_export(args: argparse.Namespace) -> int:
     from mapless.policy.train import export_weights
 
-    out = export_weights(args.checkpoint, args.out)
+    out = export_weights(args.checkpoint, args.out, fp16=args.fp16)
     print(json.dumps({"out": str(out), "bytes": out.stat().st_size}))
     return 0
 
@@ -506,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = policy.add_parser("export", help="write a weights-only copy of a policy checkpoint (to ship)")
     p.add_argument("checkpoint")
     p.add_argument("out")
+    p.add_argument("--fp16", action="store_true", help="store the weights as float16 (half the bytes)")
     p.set_defaults(func=cmd_policy_export)
 
     scenes = sub.add_parser("scenes", help="procedural houses and mesh scenes").add_subparsers(
@@ -567,6 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = vo.add_parser("export", help="write a weights-only copy of a VO checkpoint (to ship)")
     p.add_argument("checkpoint")
     p.add_argument("out")
+    p.add_argument("--fp16", action="store_true", help="store the weights as float16 (half the bytes)")
     p.set_defaults(func=cmd_vo_export)
     p = vo.add_parser("eval", help="per-action translation / rotation MAE of a VO checkpoint")
     p.add_argument("--checkpoint", required=True)

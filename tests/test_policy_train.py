@@ -186,6 +186,11 @@ def test_tiny_stages_run_resume_and_refuse_bad_checkpoints(tiny_episodes, tmp_pa
     small = export_weights(tmp_path / "ppo" / "last.pt", tmp_path / "ship.pt")
     model, config = load_policy_checkpoint(small)
     assert config.name == "tiny" and small.stat().st_size < (tmp_path / "ppo" / "last.pt").stat().st_size
+    half = export_weights(tmp_path / "ppo" / "last.pt", tmp_path / "ship16.pt", fp16=True)
+    assert half.stat().st_size < 0.6 * small.stat().st_size
+    half_model, _ = load_policy_checkpoint(half)
+    for (name, p), q in zip(model.state_dict().items(), half_model.state_dict().values()):
+        assert q.dtype == p.dtype and torch.allclose(p, q, rtol=1e-3, atol=1e-4), name
 
 
 def test_corrupt_and_foreign_checkpoints_name_the_file(tmp_path):

@@ -298,6 +298,22 @@ def test_exported_weights_load_as_the_same_model_and_are_smaller(tmp_path):
         assert torch.equal(p, q)
 
 
+def test_fp16_export_halves_the_weights_and_predicts_within_half_precision(tmp_path):
+    train(FAST, _pairs(16, seed=11), _pairs(8, seed=12), tmp_path, epochs=1, progress=False)
+    fp32 = export_vo_weights(tmp_path / "last.pt", tmp_path / "fp32.pt")
+    fp16 = export_vo_weights(tmp_path / "last.pt", tmp_path / "fp16.pt", fp16=True)
+    assert all(v.dtype != torch.float32 for v in read_checkpoint(fp16)["model"].values())
+    assert fp16.stat().st_size < 0.6 * fp32.stat().st_size
+    full, _ = load_vo_checkpoint(fp32)
+    half, _ = load_vo_checkpoint(fp16)
+    assert all(p.dtype == torch.float32 for p in half.parameters())
+    pair, action, _ = collate_pairs(_pairs(4, seed=3), FAST.vo.modalities, (FAST.vo.input_height, FAST.vo.input_width))
+    with torch.no_grad():
+        want, got = full(pair, action), half(pair, action)
+    assert not torch.equal(want, got)
+    torch.testing.assert_close(got, want, rtol=0, atol=2e-3 * float(want.abs().max()) + 1e-5)
+
+
 def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
     val_data = _pairs(8, seed=12)
     train(FAST, _pairs(16, seed=11), val_data, tmp_path / "a", epochs=1, progress=False)

@@ -49,6 +49,7 @@ from mapless.checkpoint import (
     RunLog,
     all_rng_states,
     config_differences,
+    half_weights,
     json_safe,
     load_checkpoint,
     save_checkpoint,
@@ -293,11 +294,14 @@ def _load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], path
             f"{path}: weights do not fit the config's policy: {str(err).splitlines()[0]}") from err
 
 
-def export_weights(checkpoint: str | Path, out: str | Path) -> Path:
-    """A small shippable copy of a checkpoint: weights, config, stage, update and env steps, no optimizer."""
+def export_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) -> Path:
+    """A small shippable copy of a checkpoint: weights, config, stage, update and env steps, no optimizer;
+    ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
     state = read_policy_checkpoint(checkpoint)
     small = {k: state[k] for k in _REQUIRED_KEYS if k not in ("optimizer", "rng")}
     small.update(format=CHECKPOINT_FORMAT, optimizer={}, rng=[], history=state.get("history", []))
+    if fp16:
+        small["model"] = half_weights(small["model"])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out, small)

@@ -65,6 +65,7 @@ from mapless.checkpoint import (
     RunLog,
     all_rng_states,
     config_differences,
+    half_weights,
     json_safe,
     load_checkpoint,
     save_checkpoint,
@@ -279,11 +280,14 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return load_checkpoint(path, CHECKPOINT_FORMAT, _REQUIRED_KEYS, "VO", CheckpointError)
 
 
-def export_vo_weights(checkpoint: str | Path, out: str | Path) -> Path:
-    """A small shippable copy of a VO checkpoint: weights, config, step, history, no optimizer or RNG state."""
+def export_vo_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) -> Path:
+    """A small shippable copy of a VO checkpoint: weights, config, step, history, no optimizer or RNG state;
+    ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
     state = read_checkpoint(checkpoint)
     small = {k: v for k, v in state.items() if k not in ("optimizer", "rng")}
     small.update(optimizer={}, rng=[])
+    if fp16:
+        small["model"] = half_weights(small["model"])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out, small)
