@@ -12,7 +12,7 @@ full+TTA, on forward-step translation MAE (cm) and turn rotation MAE (centi-rad)
 the error. Resumable: each run lives in ``OUT/<variant>_s<seed>`` (training resumes from its last.pt) and a run with
 an ``eval.json`` is skipped. Prints one JSON object.
 
-    .venv/bin/python benchmarks/vo_ablation.py --data outputs/vo_data --out outputs/vo_ablation --steps 1500 --seeds 0,1
+    .venv/bin/python benchmarks/vo_ablation.py --data outputs/vo_data --out outputs/vo_ablation --steps 1500 --seeds 0,1 --bf16
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> dict:
                 runs[(name, seed)] = json.loads(result_path.read_text())
                 continue
             config = replace(base, vo=replace(base.vo, embedding=change["embedding"]),
-                             vo_train=replace(base.vo_train, flip_p=change["flip_p"]))
+                             vo_train=replace(base.vo_train, flip_p=change["flip_p"], bf16=args.bf16))
             print(f"vo_ablation: {name} seed {seed}", file=sys.stderr)
             train_data = PairShardDataset(args.data, "train", config=config, seed=seed)
             train(config, train_data, val, run_dir, seed=seed, max_steps=args.steps, progress=not args.quiet)
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> dict:
                 "holds_every_seed": {k: all(d[k] > 0 for d in per_seed.values()) for k in keys}}
 
     return {
-        "benchmark": "vo_ablation", "preset": args.preset, "steps": args.steps, "seeds": args.seeds,
+        "benchmark": "vo_ablation", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,
         "runs": [r for r in runs.values()],
         "directions": {
             "embedding": direction(("no_embedding", "no_tta"), ("full", "no_tta")),
@@ -94,6 +94,7 @@ def main() -> None:
     parser.add_argument("--out", default="outputs/vo_ablation")
     parser.add_argument("--steps", type=int, default=1500, help="optimizer steps per run (the fixed budget)")
     parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1])
+    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast training forward (every variant)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     print(json.dumps(run(args), indent=2))
