@@ -25,6 +25,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def _config(args: argparse.Namespace) -> Config:
     return get_preset(args.preset)
 
@@ -355,10 +362,11 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
     from mapless.vo.train import train
 
     config = _with_families(_config(args), args.families)
-    if args.bf16:
+    if args.bf16 or args.lr is not None:
         from dataclasses import replace
 
-        config = replace(config, vo_train=replace(config.vo_train, bf16=True))
+        config = replace(config, vo_train=replace(config.vo_train, bf16=args.bf16 or config.vo_train.bf16,
+                                                  lr=config.vo_train.lr if args.lr is None else args.lr))
     if args.online:
         train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
     else:
@@ -562,6 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--families", default=None, help="house families of the data, comma-separated (default: preset)")
     p.add_argument("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast forward (2x faster on AMX CPUs)")
+    p.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: preset, the paper's 1e-4)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)

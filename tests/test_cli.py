@@ -375,3 +375,21 @@ def test_policy_train_with_an_invalid_beta_is_one_error_line(tmp_path, capsys):
                  "--beta-start", "1.5"]) == 2
     assert_one_error_line(capsys, "beta")
     assert not (tmp_path / "d").exists()
+
+
+def test_vo_train_lr_override_is_recorded_and_a_bad_lr_is_refused(tmp_path, capsys):
+    from mapless.vo.train import read_checkpoint
+
+    data = tmp_path / "pairs"
+    assert main(["vo", "collect", "--preset", "tiny", "--split", "train", "--pairs", "8", "--workers", "0",
+                 "--out", str(data)]) == 0
+    assert main(["vo", "collect", "--preset", "tiny", "--split", "val", "--pairs", "4", "--workers", "0",
+                 "--out", str(data)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "vo"
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "3e-4",
+                 "--max-steps", "1"]) == 0
+    assert read_checkpoint(out / "last.pt")["config"]["vo_train"]["lr"] == 3e-4
+    capsys.readouterr()
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "0"]) == 2
+    assert "--lr: must be a positive number" in assert_one_error_line(capsys, "--lr")
