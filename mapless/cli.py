@@ -358,15 +358,14 @@ def _with_families(config: Config, families: str | None) -> Config:
 
 
 def cmd_vo_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from mapless.vo.data import OnlinePairDataset, PairShardDataset
     from mapless.vo.train import train
 
     config = _with_families(_config(args), args.families)
-    if args.bf16 or args.lr is not None:
-        from dataclasses import replace
-
-        config = replace(config, vo_train=replace(config.vo_train, bf16=args.bf16 or config.vo_train.bf16,
-                                                  lr=config.vo_train.lr if args.lr is None else args.lr))
+    overrides = {"bf16": True if args.bf16 else None, "lr": args.lr}
+    config = replace(config, vo_train=replace(config.vo_train, **{k: v for k, v in overrides.items() if v is not None}))
     if args.online:
         train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
     else:
