@@ -13,6 +13,9 @@ import math
 import os
 import pickle
 import random
+import signal
+import sys
+import threading
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -64,6 +67,76 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     if missing:
         raise error(f"{path}: {kind} checkpoint lacks {', '.join(missing)}")
     return state
+
+
+def save_weights_only(path: str | Path, state: Mapping[str, Any], fp16: bool = False) -> Path:
+    """Write a shippable copy of a training checkpoint ``state`` to ``path`` (folders created, atomically): the same
+    entries with the optimizer and RNG states emptied, and with ``fp16`` the model weights stored as float16."""
+    small = dict(state)
+    small.update(optimizer={}, rng=[])
+    if fp16:
+        small["model"] = half_weights(small["model"])
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, small)
+    return path
+
+
+class StopRequest:
+    """SIGINT (Ctrl-C) and SIGTERM (``kill``, a cluster's pre-emption) as a request to stop at the next safe point.
+
+    Inside ``with StopRequest() as stop:`` (or between ``install()`` and ``restore()``) the first of these signals
+    only records itself (``stop.signal_name``); the training loop polls ``stop.requested(world)`` after each step,
+    writes its checkpoint and returns, so no step is lost. A second signal raises ``KeyboardInterrupt`` at once.
+    Under DDP ``requested`` is a collective (a signal on any rank stops every rank at the same step). Outside the
+    main thread, where Python cannot take signals, it installs nothing and never requests a stop. The previous
+    handlers come back on exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> StopRequest:
+        """Take over SIGINT and SIGTERM (main thread only); idempotent."""
+        if not self._previous and threading.current_thread() is threading.main_thread():
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def restore(self) -> None:
+        """Put the previous handlers back; idempotent."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+
+    def __enter__(self) -> StopRequest:
+        return self.install()
+
+    def __exit__(self, *exc: object) -> None:
+        self.restore()
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        print(f"mapless: {signal.Signals(signum).name} received; checkpointing after this step "
+              "(send it again to stop at once)", file=sys.stderr, flush=True)
+
+    @property
+    def signal_name(self) -> str | None:
+        """'SIGINT' / 'SIGTERM' once one arrived on this process, else None."""
+        return None if self.signum is None else signal.Signals(self.signum).name
+
+    def requested(self, world_size: int = 1, device: torch.device | str = "cpu") -> bool:
+        """Whether any rank has received a stop signal (a collective when ``world_size`` > 1)."""
+        flag = self.signum is not None
+        if world_size > 1:
+            t = torch.tensor(float(flag), device=device)
+            dist.all_reduce(t, op=dist.ReduceOp.MAX)
+            flag = bool(t.item())
+        return flag
 
 
 def half_weights(weights: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -266,7 +267,17 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
                            max_updates=args.max_updates, scenes_dir=args.scenes_dir)
     print(json.dumps(summary, default=str))
-    return 0
+    return _signal_exit("policy train", summary)
+
+
+def _signal_exit(command: str, summary: dict) -> int:
+    """0, or 128 + the signal number (the shell's convention) when a stop signal ended the run, after saying where
+    its checkpoint is and how to resume."""
+    if not summary.get("signal"):
+        return 0
+    print(f"mapless {command}: stopped by {summary['signal']}, checkpointed in {summary.get('last_checkpoint')}; "
+          "run the same command again to resume", file=sys.stderr)
+    return 128 + signal.Signals[summary["signal"]].value
 
 
 def cmd_vo_export(args: argparse.Namespace) -> int:
@@ -374,7 +385,7 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
     summary = train(config, train_data, val_data, args.out, epochs=args.epochs, resume=not args.restart,
                     seed=args.seed, max_steps=args.max_steps, init=args.init)
     print(json.dumps(summary, default=str))
-    return 0
+    return _signal_exit("vo train", summary)
 
 
 def cmd_vo_eval(args: argparse.Namespace) -> int:

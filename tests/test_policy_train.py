@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import signal
 import socket
 from dataclasses import replace
 
@@ -18,6 +19,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from mapless.config import CPU, TINY
 from mapless.distributed import setup_distributed
+from mapless.policy import train as policy_train
 from mapless.policy.train import (
     PolicyCheckpointError,
     Preemption,
@@ -252,3 +254,23 @@ def test_torchrun_restarts_a_killed_worker_from_the_last_checkpoint(tiny_episode
     events = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     resumes = [e for e in events if e["event"] == "resume"]
     assert len(resumes) == 1 and resumes[0]["update"] >= 1 and resumes[0]["world_size"] == 2
+
+
+def test_policy_train_checkpoints_after_the_signalled_update_and_resumes(tiny_episodes, tmp_path, monkeypatch):
+    config = replace(TINY, policy_train=replace(TINY.policy_train, ppo_steps=160))  # 5 updates of 2 envs x 16
+    original = policy_train.Collector.collect
+    calls = []
+
+    def collect(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # arrives while update 2 collects its rollout
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(policy_train.Collector, "collect", collect)
+    first = train_policy(config, "ppo", tiny_episodes, tmp_path, progress=False)
+    assert first["signal"] == "SIGTERM" and first["update"] == 2 and not first["finished"]
+    assert read_policy_checkpoint(tmp_path / "last.pt")["update"] == 2
+    monkeypatch.setattr(policy_train.Collector, "collect", original)
+    resumed = train_policy(config, "ppo", tiny_episodes, tmp_path, progress=False)
+    assert resumed["finished"] and resumed["update"] == 5 and resumed["signal"] is None

@@ -9,6 +9,7 @@ import copy
 import hashlib
 import json
 import os
+import signal
 import socket
 from dataclasses import replace
 from pathlib import Path
@@ -474,3 +475,43 @@ def test_bf16_autocast_trains_close_to_float32(tmp_path):
     assert fp32["step"] == bf16["step"] == 20
     assert bf16["val"]["loss"] == pytest.approx(fp32["val"]["loss"], rel=0.1)
     assert bf16["val"]["loss"] < bf16["history"][0]["val"]["loss"]  # it learns
+
+
+class _SignalAt(IterableDataset):
+    """``samples`` in order, sending ``signum`` to this process just before yielding sample ``at`` (once)."""
+
+    def __init__(self, samples: list[dict], at: int, signum: int = signal.SIGTERM) -> None:
+        self.samples, self.at, self.signum, self.sent = samples, at, signum, False
+
+    def __iter__(self):
+        for i, sample in enumerate(self.samples):
+            if i == self.at and not self.sent:
+                self.sent = True
+                os.kill(os.getpid(), self.signum)
+            yield sample
+
+
+class _Plain(IterableDataset):
+    def __init__(self, samples: list[dict]) -> None:
+        self.samples = samples
+
+    def __iter__(self):
+        yield from self.samples
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_vo_train_checkpoints_at_the_signalled_step_and_resumes_exactly(tmp_path, deterministic, signum):
+    """Batch 8, 40 pairs, 2 epochs: the signal arrives while batch 4 is read (sample 25), so step 4 is the last one
+    trained and checkpointed (not a periodic checkpoint: those are every 3 steps)."""
+    handler = signal.getsignal(signum)
+    samples, val_data = _pairs(40, seed=1), _pairs(12, seed=2)
+    whole = train(FAST, _Plain(samples), val_data, tmp_path / "whole", epochs=2, progress=False)
+    first = train(FAST, _SignalAt(samples, at=25, signum=signum), val_data, tmp_path / "split", epochs=2,
+                  progress=False)
+    assert first["interrupted"] and first["signal"] == signal.Signals(signum).name
+    assert first["step"] == 4 and read_checkpoint(tmp_path / "split" / "last.pt")["step"] == 4
+    resumed = train(FAST, _Plain(samples), val_data, tmp_path / "split", epochs=2, progress=False)
+    assert resumed["step"] == whole["step"] == 10 and resumed["signal"] is None
+    _assert_identical(read_checkpoint(tmp_path / "whole" / "last.pt"), read_checkpoint(tmp_path / "split" / "last.pt"),
+                      "last.pt")
+    assert signal.getsignal(signum) == handler

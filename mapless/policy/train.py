@@ -47,12 +47,13 @@ from tqdm import tqdm
 from mapless.checkpoint import (
     CheckpointError,
     RunLog,
+    StopRequest,
     all_rng_states,
     config_differences,
-    half_weights,
     json_safe,
     load_checkpoint,
     save_checkpoint,
+    save_weights_only,
     set_rng_state,
 )
 from mapless.config import Config, config_from_dict
@@ -298,14 +299,9 @@ def export_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) 
     """A small shippable copy of a checkpoint: weights, config, stage, update and env steps, no optimizer;
     ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
     state = read_policy_checkpoint(checkpoint)
-    small = {k: state[k] for k in _REQUIRED_KEYS if k not in ("optimizer", "rng")}
-    small.update(format=CHECKPOINT_FORMAT, optimizer={}, rng=[], history=state.get("history", []))
-    if fp16:
-        small["model"] = half_weights(small["model"])
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, small)
-    return out
+    small = {k: state[k] for k in _REQUIRED_KEYS}
+    small.update(format=CHECKPOINT_FORMAT, history=state.get("history", []))
+    return save_weights_only(out, small, fp16)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -348,7 +344,8 @@ def train_policy(
     ``init``: a policy checkpoint whose weights start a fresh run (e.g. the bc stage's for dagger); ignored when
     resuming. ``resume`` continues ``out_dir/last.pt`` (same config apart from ``RESUMABLE_FIELDS`` and the same
     stage, else PolicyCheckpointError naming the file, which stays untouched). ``max_updates`` stops (after a
-    checkpoint) once this many updates have run in total: the next call continues.
+    checkpoint) once this many updates have run in total: the next call continues. SIGINT / SIGTERM (``StopRequest``)
+    stop it after the current update, checkpointed; the summary's ``signal`` names the signal (else None).
     """
     if stage not in STAGES:
         raise ValueError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")
@@ -358,6 +355,7 @@ def train_policy(
     info, owns_group = setup_distributed(device)
     rank, world, device = info.rank, info.world_size, info.device
     run_log = envs = None
+    stop = StopRequest()
     try:
         state = None
         if resume and last_path.exists():
@@ -426,7 +424,9 @@ def train_policy(
         bar = tqdm(total=budget, initial=min(env_steps, budget), unit="step", file=sys.stderr,
                    disable=not (progress and info.is_main), desc=f"policy {stage}", dynamic_ncols=True)
         last: dict[str, float] = {}
-        while env_steps < budget and (max_updates is None or update < max_updates):
+        stop.install()
+        signalled = False
+        while env_steps < budget and (max_updates is None or update < max_updates) and not signalled:
             t0 = time.perf_counter()
             frac = min(1.0, env_steps / budget) if budget else 1.0
             beta = {"bc": 1.0, "ppo": 0.0}.get(
@@ -486,15 +486,18 @@ def train_policy(
                     run_log.scalar(f"{stage}/{k}", v, env_steps)
                 bar.set_postfix(success=f"{last['success']:.2f}", spl=f"{last['spl']:.2f}",
                                 sps=f"{last['env_steps_per_s']:.0f}")
-            if update % tc.checkpoint_every == 0 or env_steps >= budget or update == max_updates:
+            signalled = stop.requested(world, device)
+            if update % tc.checkpoint_every == 0 or env_steps >= budget or update == max_updates or signalled:
                 ckpt = snapshot()
                 if info.is_main:
                     save_checkpoint(last_path, ckpt)
         bar.close()
-        summary = _summary(stage, update, env_steps, budget, last_path, info.is_main, list(recent), last)
+        summary = _summary(stage, update, env_steps, budget, last_path, info.is_main, list(recent), last,
+                           stop.signal_name)
         log("end", **{k: v for k, v in summary.items() if k != "recent"})
         return summary
     finally:
+        stop.restore()
         if envs is not None:
             envs.close()
         if run_log is not None:
@@ -504,11 +507,13 @@ def train_policy(
 
 
 def _summary(stage: str, update: int, env_steps: int, budget: int, last_path: Path, is_main: bool,
-             recent: list[dict[str, Any]], last: dict[str, float] | None) -> dict[str, Any]:
+             recent: list[dict[str, Any]], last: dict[str, float] | None,
+             signal: str | None = None) -> dict[str, Any]:
     return json_safe({
         "stage": stage, "update": update, "env_steps": env_steps, "budget": budget, "finished": env_steps >= budget,
         "last_checkpoint": str(last_path) if is_main and last_path.exists() else None,
         "recent_success": float(np.mean([f["success"] for f in recent])) if recent else None,
         "recent_spl": float(np.mean([f["spl"] for f in recent])) if recent else None,
         "last_update": last,
+        "signal": signal,
     })

@@ -291,7 +291,10 @@ def _worker(
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
     buffers, then serve reset/step (one item per hosted env) until 'close' or the parent hangs up. Every
     exception is sent back as ("error", (message, traceback))."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it closes us
+    # Ctrl-C and SIGTERM to the process group are the parent's to handle (a trainer finishes its update, checkpoints
+    # and closes us); a parent that dies instead hangs up, and the loop below returns.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
     envs: list[PointNavEnv] = []

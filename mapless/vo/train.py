@@ -63,12 +63,13 @@ from tqdm import tqdm
 from mapless.checkpoint import (
     CheckpointError,
     RunLog,
+    StopRequest,
     all_rng_states,
     config_differences,
-    half_weights,
     json_safe,
     load_checkpoint,
     save_checkpoint,
+    save_weights_only,
     set_rng_state,
 )
 from mapless.config import Config, config_from_dict
@@ -283,15 +284,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 def export_vo_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) -> Path:
     """A small shippable copy of a VO checkpoint: weights, config, step, history, no optimizer or RNG state;
     ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
-    state = read_checkpoint(checkpoint)
-    small = {k: v for k, v in state.items() if k not in ("optimizer", "rng")}
-    small.update(optimizer={}, rng=[])
-    if fp16:
-        small["model"] = half_weights(small["model"])
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, small)
-    return out
+    return save_weights_only(out, read_checkpoint(checkpoint), fp16)
 
 
 def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
@@ -363,7 +356,8 @@ def train(
     model config must equal ``config.vo``); recorded in the checkpoints, ignored when resuming.
 
     Summary: ``step``, ``epochs_completed``, ``best_epoch`` (0-based, None before a validation), ``best_val_loss``,
-    ``stopped_early``, ``interrupted`` (max_steps reached), ``val`` (last validation metrics), ``history`` (one
+    ``stopped_early``, ``interrupted`` (max_steps reached or a stop signal), ``signal`` (the SIGINT / SIGTERM that
+    stopped it after checkpointing, see ``StopRequest``, else None), ``val`` (last validation metrics), ``history`` (one
     entry per epoch), ``last_checkpoint``, ``best_checkpoint``, ``seed``, ``world_size``, ``config``.
     """
     overrides = {"epochs": epochs, "seed": seed, "log_every": log_every, "checkpoint_every": checkpoint_every}
@@ -374,6 +368,7 @@ def train(
     info, owns_group = setup_distributed(device)
     rank, world, device = info.rank, info.world_size, info.device
     run_log = None
+    stop = StopRequest()
     try:
         # Resume state, validated before anything is written.
         state = None
@@ -461,6 +456,7 @@ def train(
         log("resume" if state is not None else "start", step=step, epoch=epoch, batches_done=batches_done,
             world_size=world, seed=tc.seed, exact=state is None or pending_rng is not None, config=config.to_dict())
         interrupted = max_steps is not None and step >= max_steps
+        stop.install()
         bar = tqdm(file=sys.stderr, disable=not (info.is_main and progress), unit="step", dynamic_ncols=True)
         running_loss, running_steps, running_time = torch.zeros((), device=device), 0, time.perf_counter()
         while epoch < tc.epochs and not stopped_early and not interrupted:
@@ -498,11 +494,12 @@ def train(
                     run_log.scalar("train/pairs_per_s", rate, step)
                     bar.set_postfix(loss=f"{mean_loss:.4g}")
                     running_loss, running_steps, running_time = torch.zeros((), device=device), 0, time.perf_counter()
-                if step % tc.checkpoint_every == 0 or step == max_steps:
+                signalled = stop.requested(world, device)
+                if step % tc.checkpoint_every == 0 or step == max_steps or signalled:
                     ckpt = snapshot()
                     if info.is_main:
                         save_checkpoint(last_path, ckpt)
-                if max_steps is not None and step >= max_steps:
+                if signalled or (max_steps is not None and step >= max_steps):
                     interrupted = True
                     break
             if interrupted:
@@ -541,6 +538,7 @@ def train(
             "best_val_loss": best_val_loss if math.isfinite(best_val_loss) else None,
             "stopped_early": stopped_early,
             "interrupted": interrupted,
+            "signal": stop.signal_name,
             "val": history[-1]["val"] if history else None,
             "history": history,
             "last_checkpoint": str(last_path) if info.is_main and last_path.exists() else None,
@@ -552,6 +550,7 @@ def train(
         log("end", **{k: v for k, v in summary.items() if k not in ("history", "config")})
         return json_safe(summary)
     finally:
+        stop.restore()
         if run_log is not None:
             run_log.close()
         if owns_group:
