@@ -394,9 +394,10 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
     from mapless.vo.train import evaluate_vo, load_vo_checkpoint
 
     model, config = load_vo_checkpoint(args.checkpoint)
+    config = _with_families(config, args.families)  # the data's (and drift episodes') houses: transfer evaluation
     data = PairShardDataset(args.data, args.split, config=config, shuffle_buffer=1)
     result = {"checkpoint": args.checkpoint, "split": args.split, "preset": config.name,
-              "no_tta": evaluate_vo(model, data, tta=False)}
+              "families": list(config.vo_data.families), "no_tta": evaluate_vo(model, data, tta=False)}
     if args.tta:
         result["tta"] = evaluate_vo(model, data, tta=True)
     if args.drift_episodes:
@@ -404,7 +405,8 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
         from mapless.eval.figures import plot_drift
         from mapless.vo.drift import vo_drift
 
-        episodes = generate_split_episodes(args.split, args.drift_episodes, config, seed=args.seed)
+        episodes = generate_split_episodes(args.split, args.drift_episodes, config, family=config.vo_data.families[0],
+                                           seed=args.seed)
         result["drift"] = {"no_tta": vo_drift(model, config, episodes, seed=args.seed, max_steps=args.drift_max_steps)}
         if args.tta:
             result["drift"]["tta"] = vo_drift(model, config, episodes, tta=True, seed=args.seed,
@@ -593,6 +595,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--data", default="outputs/vo_data")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
+    p.add_argument("--families", default=None,
+                   help="house families of the data, comma-separated (default: the checkpoint's; others = transfer)")
     p.add_argument("--tta", action="store_true", help="also with the paper's test-time ensembling")
     p.add_argument("--json", default="-")
     p.add_argument("--drift-episodes", type=int, default=0,

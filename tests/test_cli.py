@@ -393,3 +393,26 @@ def test_vo_train_lr_override_is_recorded_and_a_bad_lr_is_refused(tmp_path, caps
     capsys.readouterr()
     assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "0"]) == 2
     assert "--lr: must be a positive number" in assert_one_error_line(capsys, "--lr")
+
+
+def test_vo_eval_on_another_house_family_needs_families(tmp_path, capsys):
+    """A VO trained on apartments is evaluated on office pairs (Table 2 transfer) only when asked: without
+    --families the data/config mismatch is one error line naming the manifest."""
+    apartments, offices, out = tmp_path / "apartment", tmp_path / "office", tmp_path / "vo"
+    for split, pairs in (("train", "8"), ("val", "4")):
+        assert main(["vo", "collect", "--preset", "tiny", "--split", split, "--pairs", pairs, "--workers", "0",
+                     "--out", str(apartments)]) == 0
+    assert main(["vo", "collect", "--preset", "tiny", "--split", "val", "--pairs", "4", "--workers", "0",
+                 "--families", "office", "--out", str(offices)]) == 0
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(apartments), "--out", str(out),
+                 "--max-steps", "1"]) == 0
+    capsys.readouterr()
+    checkpoint = str(out / "last.pt")
+    assert main(["vo", "eval", "--checkpoint", checkpoint, "--data", str(offices)]) == 2
+    assert "families" in assert_one_error_line(capsys, "manifest.json")
+    result_path = tmp_path / "transfer.json"
+    assert main(["vo", "eval", "--checkpoint", checkpoint, "--data", str(offices), "--families", "office",
+                 "--json", str(result_path)]) == 0
+    result = json.loads(result_path.read_text())
+    assert result["families"] == ["office"] and result["no_tta"]["forward"]["count"] + result["no_tta"]["left"][
+        "count"] + result["no_tta"]["right"]["count"] == 4
