@@ -85,8 +85,8 @@ def _describe_vo(path: str, tta: bool) -> dict[str, Any]:
     return {"checkpoint": path, "encoder": vo.get("encoder"), "modalities": vo.get("modalities"),
             "embedding": vo.get("embedding"), "fc_layers": vo.get("fc_layers"), "flip_p": vo_train.get("flip_p"),
             "swap_p": vo_train.get("swap_p"), "tta": tta, "train_pairs": state.get("train_pairs"),
-            "families": list(vo_data.get("families", [])), "init": state.get("init"), "seed": vo_train.get("seed"),
-            "step": state.get("step")}
+            "families": list(vo_data.get("families", [])), "init": state.get("init"),
+            "init_families": state.get("init_families"), "seed": vo_train.get("seed"), "step": state.get("step")}
 
 
 def _same_camera(path: str, trained: Config, config: Config) -> None:

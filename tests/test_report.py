@@ -76,7 +76,7 @@ def ablation() -> list[dict]:
     tiny = result("vo", 0.5, 0.4, preset="tiny", vo={})
     transfer = [result("vo", s, 0.6, seed=i, family="office", vo={}) for i, s in enumerate((0.70, 0.74))]
     fine = result("vo", 0.86, 0.66, family="office", vo={"families": ["office"], "init": "vo_0.pt",
-                                                           "checkpoint": "ft.pt"})
+                                                           "init_families": ["apartment"], "checkpoint": "ft.pt"})
     return base + [swap, tta, planner, oracle_office, tiny] + transfer + [fine]
 
 
@@ -133,7 +133,7 @@ def test_table2_groups_by_families_eval_and_fine_tuning(tmp_path):
     got = [(d["label"], d["fine_tuned"], d["seeds"]) for d in t.data]
     # Only the base variant has transfer results; its in-domain row comes first so the drop is visible.
     assert got == [("apartment → apartment", False, 3), ("apartment → office", False, 2),
-                   ("office → office", True, 1)]
+                   ("apartment, fine-tuned on office → office", True, 1)]
     assert t.data[1]["success"]["mean"] == pytest.approx(0.72)
     assert t.data[2]["init"] == ["vo_0.pt"]
     assert [row[2] for row in t.rows] == ["", "", "✓"]

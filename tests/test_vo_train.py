@@ -319,14 +319,20 @@ def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
     val_data = _pairs(8, seed=12)
     train(FAST, _pairs(16, seed=11), val_data, tmp_path / "a", epochs=1, progress=False)
     first, _ = load_vo_checkpoint(tmp_path / "a" / "last.pt")
-    summary = train(FAST, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False,
+    office = replace(FAST, vo_data=replace(FAST.vo_data, families=("office",)))  # fine-tuning on another family
+    summary = train(office, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False,
                     init=tmp_path / "a" / "last.pt", max_steps=1)
     state = read_checkpoint(tmp_path / "b" / "last.pt")
     assert summary["step"] == 1 and state["init"] == str(tmp_path / "a" / "last.pt") and state["train_pairs"] == 16
+    assert state["init_families"] == list(FAST.vo_data.families) == ["apartment"]
+    assert list(state["config"]["vo_data"]["families"]) == ["office"] and read_checkpoint(tmp_path / "a" / "last.pt")[
+        "init_families"] is None
     tuned, _ = load_vo_checkpoint(tmp_path / "b" / "last.pt")
     # One Adam step of lr 1e-4 from the init weights: every weight within ~lr of them.
     for p, q in zip(first.parameters(), tuned.parameters()):
         assert torch.allclose(p, q, rtol=0, atol=2e-4)
+    resumed = train(office, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False, max_steps=2)
+    assert resumed["step"] == 2 and read_checkpoint(tmp_path / "b" / "last.pt")["init_families"] == ["apartment"]
     other = replace(FAST, vo=replace(FAST.vo, embedding="none"))
     with pytest.raises(CheckpointError, match="a/last.pt.*VO model differs"):
         train(other, _pairs(16, seed=11), val_data, tmp_path / "c", epochs=1, progress=False,

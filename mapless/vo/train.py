@@ -353,7 +353,8 @@ def train(
     optimizer steps in total (counting those before a resume), writing ``last.pt`` first: an interruption a
     later call resumes exactly. A run that stopped early or finished its epochs returns at once on resume.
     ``init``: a VO checkpoint whose weights start a fresh run (fine-tuning, e.g. on another house family; its
-    model config must equal ``config.vo``); recorded in the checkpoints, ignored when resuming.
+    model config must equal ``config.vo``); recorded in the checkpoints with the house families it was trained on
+    (``init_families``, for Table 2), ignored when resuming.
 
     Summary: ``step``, ``epochs_completed``, ``best_epoch`` (0-based, None before a validation), ``best_val_loss``,
     ``stopped_early``, ``interrupted`` (max_steps reached or a stop signal), ``signal`` (the SIGINT / SIGTERM that
@@ -393,8 +394,10 @@ def train(
         best_val_loss, best_epoch, epochs_since_best, stopped_early = math.inf, None, 0, False
         history: list[dict[str, Any]] = []
         pending_rng = None
+        init_families = state.get("init_families") if state is not None else None
         if init is not None and state is None:
             init_state = read_checkpoint(init)
+            init_families = list(init_state["config"].get("vo_data", {}).get("families", [])) or None
             init_diffs = config_differences(init_state["config"].get("vo", {}), config.to_dict()["vo"])
             if init_diffs:
                 raise CheckpointError(f"{init}: its VO model differs ({'; '.join(init_diffs[:4])})")
@@ -451,6 +454,7 @@ def train(
                 "seed": tc.seed,
                 "train_pairs": train_pairs,
                 "init": init_path,
+                "init_families": init_families,
             }
 
         log("resume" if state is not None else "start", step=step, epoch=epoch, batches_done=batches_done,
