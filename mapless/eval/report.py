@@ -387,8 +387,8 @@ def table2(results: list[dict[str, Any]]) -> Table:
         stats = _stats([r for _, r in members])
         label = f"{'+'.join(fams) or '?'} → {eval_label}"
         origins = {tuple(r["vo"].get("init_families") or ()) for _, r in members} if fine else set()
-        if len(origins) == 1 and next(iter(origins)):
-            label = f"{'+'.join(next(iter(origins)))}, fine-tuned on {'+'.join(fams) or '?'} → {eval_label}"
+        if len(origins) == 1 and (origin := origins.pop()):
+            label = f"{'+'.join(origin)}, fine-tuned on {'+'.join(fams) or '?'} → {eval_label}"
         rows.append([label, _variant_label(key), _yes(fine), str(len(members)), _pct(stats["success"]),
                      _pct(stats["spl"])])
         data.append({"label": label, "vo": _variant_label(key), "train_families": list(fams), "eval": eval_label,
