@@ -582,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--families", default=None, help="house families of the data, comma-separated (default: preset)")
     p.add_argument("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast forward (2x faster on AMX CPUs)")
-    p.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: preset, the paper's 1e-4)")
+    p.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: preset, the paper's 1e-4); "
+                   "resuming with a lower one continues at it (a step decay by hand)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)

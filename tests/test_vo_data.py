@@ -291,3 +291,26 @@ def test_uint16_depth_errs_by_at_most_half_a_step():
         assert np.abs(decoded - depth * scale).max() <= scale * (0.5 / 65535 + 1e-6)
         assert decoded[0, 0, 0] == 0.0
     assert np.array_equal(data.decode_depth(data.encode_depth(depth, "float32", 1.0), 1.0), depth)
+
+
+def test_npy_members_read_fast_equal_np_load_and_bad_ones_fail_naming_the_member(tmp_path):
+    import io
+
+    rng = np.random.default_rng(0)
+    spec = {"shape": [9, 16, 3], "dtype": "uint8"}
+    array = rng.integers(0, 256, (9, 16, 3), dtype=np.uint8)
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    got = data._load_array(buffer.getvalue(), tmp_path / "s.tar", "k.rgb_t.npy", spec)
+    assert np.array_equal(got, array) and got.dtype == np.uint8 and got.flags.writeable
+    fortran = io.BytesIO()
+    np.save(fortran, np.asfortranarray(array))  # another header: the np.load path, same pixels
+    assert np.array_equal(data._load_array(fortran.getvalue(), tmp_path / "s.tar", "k.rgb_t.npy", spec), array)
+    other = io.BytesIO()
+    np.save(other, array[:, :8])
+    with pytest.raises(PairDataError, match=r"s\.tar: member k\.rgb_t\.npy is uint8\[9, 8, 3\]"):
+        data._load_array(other.getvalue(), tmp_path / "s.tar", "k.rgb_t.npy", spec)
+    with pytest.raises(PairDataError, match=r"member k\.rgb_t\.npy is not a \.npy array"):
+        data._load_array(buffer.getvalue()[:100], tmp_path / "s.tar", "k.rgb_t.npy", spec)
+    with pytest.raises(PairDataError, match="not a .npy array"):
+        data._load_array(buffer.getvalue()[:-1], tmp_path / "s.tar", "k.rgb_t.npy", spec)  # truncated data

@@ -218,6 +218,28 @@ def test_stack_pair_keeps_pixels_and_accepts_torch():
     assert torch.equal(pair[:, :4], pair[:, 4:])
 
 
+def _naive_stack_pair(obs_t, obs_t1, modalities):
+    """The reference: every sensor to float32 NCHW (rgb / 255), concatenated frame t then frame t+1."""
+    sensors = {"rgbd": ("rgb", "depth"), "rgb": ("rgb",), "depth": ("depth",)}[modalities]
+    parts = []
+    for obs in (obs_t, obs_t1):
+        for sensor in sensors:
+            x = torch.as_tensor(obs[sensor]).permute(0, 3, 1, 2).to(torch.float32)
+            parts.append(x / 255.0 if sensor == "rgb" else x)
+    return torch.cat(parts, dim=1)
+
+
+@pytest.mark.parametrize("modalities", ["rgbd", "rgb", "depth"])
+def test_stack_pair_equals_the_naive_concatenation_bit_for_bit(modalities):
+    rng = np.random.default_rng(3)
+    obs_t = {"rgb": rng.integers(0, 256, (3, 9, 16, 3), dtype=np.uint8), "depth": rng.random((3, 9, 16, 1))}
+    obs_t1 = {"rgb": torch.from_numpy(rng.integers(0, 256, (3, 9, 16, 3), dtype=np.uint8)),
+              "depth": torch.from_numpy(rng.random((3, 9, 16, 1), dtype=np.float32))}
+    pair = stack_pair(obs_t, obs_t1, modalities)
+    assert pair.is_contiguous() and pair.dtype == torch.float32
+    assert torch.equal(pair, _naive_stack_pair(obs_t, obs_t1, modalities))
+
+
 def test_stack_pair_resizes_area_down_and_bilinear_up():
     depth = np.zeros((1, 4, 4, 1), dtype=np.float32)
     depth[0, :2, :2, 0] = 1.0  # top-left 2x2 block

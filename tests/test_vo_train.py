@@ -232,12 +232,29 @@ def test_resume_with_another_config_fails_naming_the_file_and_keeps_it(tmp_path)
     assert str(last) in str(err.value)
     with pytest.raises(CheckpointError, match=r"name: 'tiny' in the checkpoint, 'cpu' now"):
         train(replace(FAST, name="cpu"), data, val_data, tmp_path, epochs=2, progress=False)
-    with pytest.raises(CheckpointError, match="vo_train.lr"):
-        train(replace(FAST, vo_train=replace(FAST.vo_train, lr=1e-3)), data, val_data, tmp_path, epochs=2,
+    with pytest.raises(CheckpointError, match="vo_train.flip_p"):
+        train(replace(FAST, vo_train=replace(FAST.vo_train, flip_p=0.25)), data, val_data, tmp_path, epochs=2,
               progress=False)
     assert _digest(last) == before and not (tmp_path / "last.pt.tmp").exists()
     more = train(FAST, data, val_data, tmp_path, epochs=2, progress=False)  # epochs is a resumable field
     assert more["step"] == 4 and more["epochs_completed"] == 2
+
+
+def test_resume_with_a_lower_learning_rate_applies_it_and_logs_the_change(tmp_path):
+    data, val_data = _pairs(16, seed=7), _pairs(8, seed=8)
+    train(FAST, data, val_data, tmp_path, epochs=1, progress=False)
+    before = read_checkpoint(tmp_path / "last.pt")
+    frozen = replace(FAST, vo_train=replace(FAST.vo_train, lr=0.0))  # Adam with rate 0 leaves every weight as it is
+    more = train(frozen, data, val_data, tmp_path, epochs=2, progress=False)
+    after = read_checkpoint(tmp_path / "last.pt")
+    assert more["step"] == 4 and after["config"]["vo_train"]["lr"] == 0.0
+    assert all(group["lr"] == 0.0 for group in after["optimizer"]["param_groups"])
+    assert after["optimizer"]["state"], "the Adam moments carried over"
+    for name, value in before["model"].items():
+        assert torch.equal(after["model"][name], value), name
+    events = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    resume = next(e for e in events if e["event"] == "resume")
+    assert resume["lr_from"] == FAST.vo_train.lr and resume["lr"] == 0.0
 
 
 class _Evil:

@@ -58,19 +58,15 @@ def pair_channels(modalities: str) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _frame_tensor(obs: Mapping[str, np.ndarray | torch.Tensor], modalities: str) -> torch.Tensor:
-    """(B, C, H, W) float32 of one batched frame: rgb / 255 then depth as observed, per ``modalities``."""
-    parts = []
-    for sensor in _sensors(modalities):
-        if sensor not in obs:
-            raise ValueError(f"VO modalities {modalities!r} need observation {sensor!r}; got {sorted(obs)}")
-        x = torch.as_tensor(obs[sensor])
-        want = 3 if sensor == "rgb" else 1
-        if x.ndim != 4 or x.shape[-1] != want:
-            raise ValueError(f"observation {sensor!r} must be (B, H, W, {want}), got {tuple(x.shape)}")
-        x = x.permute(0, 3, 1, 2).to(torch.float32)
-        parts.append(x / 255.0 if sensor == "rgb" else x)
-    return torch.cat(parts, dim=1)
+def _sensor_tensor(obs: Mapping[str, np.ndarray | torch.Tensor], sensor: str, modalities: str) -> torch.Tensor:
+    """One batched sensor of a frame as given, (B, H, W, C) (numpy arrays become tensors without a copy)."""
+    if sensor not in obs:
+        raise ValueError(f"VO modalities {modalities!r} need observation {sensor!r}; got {sorted(obs)}")
+    x = torch.as_tensor(obs[sensor])
+    want = 3 if sensor == "rgb" else 1
+    if x.ndim != 4 or x.shape[-1] != want:
+        raise ValueError(f"observation {sensor!r} must be (B, H, W, {want}), got {tuple(x.shape)}")
+    return x
 
 
 def stack_pair(
@@ -83,21 +79,35 @@ def stack_pair(
 
     ``obs_t``, ``obs_t1``: dicts with ``rgb`` (B, H, W, 3) uint8 and/or ``depth`` (B, H, W, 1) float32 in [0, 1]
     (numpy or torch). rgbd gives [rgb_t (3), depth_t (1), rgb_t1 (3), depth_t1 (1)] = 8 channels, rgb scaled to
-    [0, 1] and depth kept as observed (normalized, 0 = invalid); 'depth' gives [depth_t, depth_t1], 'rgb'
-    [rgb_t, rgb_t1]. ``size = (height, width)`` resizes every channel alike: area averaging when neither side
-    grows (e.g. 360x640 -> 180x320 averages 2x2 blocks, invalid zeros included), bilinear otherwise; None or the
-    frames' own size leaves them as they are.
+    [0, 1] (divided by 255) and depth kept as observed (normalized, 0 = invalid); 'depth' gives [depth_t,
+    depth_t1], 'rgb' [rgb_t, rgb_t1]. ``size = (height, width)`` resizes every channel alike: area averaging when
+    neither side grows (e.g. 360x640 -> 180x320 averages 2x2 blocks, invalid zeros included), bilinear otherwise;
+    None or the frames' own size leaves them as they are.
+
+    Each sensor is converted once, straight into its channels of one preallocated tensor (no intermediate frame
+    tensors or concatenations: this runs in every DataLoader worker for every batch).
     """
-    frame_t, frame_t1 = _frame_tensor(obs_t, modalities), _frame_tensor(obs_t1, modalities)
-    if frame_t.shape != frame_t1.shape:
-        raise ValueError(f"frames t and t+1 differ in shape: {tuple(frame_t.shape)} vs {tuple(frame_t1.shape)}")
-    pair = torch.cat([frame_t, frame_t1], dim=1)
-    if size is not None and tuple(size) != tuple(pair.shape[-2:]):
-        height, width = size
-        if height <= pair.shape[-2] and width <= pair.shape[-1]:
-            pair = F.interpolate(pair, size=(height, width), mode="area")
+    frames = [[_sensor_tensor(obs, sensor, modalities) for sensor in _sensors(modalities)] for obs in (obs_t, obs_t1)]
+    shapes = [[tuple(x.shape[:3]) for x in frame] for frame in frames]
+    if len({shape for frame in shapes for shape in frame}) != 1:
+        raise ValueError(f"frames t and t+1 differ in shape: {shapes[0]} vs {shapes[1]}")
+    batch, height, width = shapes[0][0]
+    channels = sum(x.shape[-1] for frame in frames for x in frame)
+    pair = torch.empty((batch, channels, height, width), dtype=torch.float32)
+    c = 0
+    for frame in frames:
+        for sensor, x in zip(_sensors(modalities), frame):
+            block = pair[:, c : c + x.shape[-1]]
+            block.copy_(x.permute(0, 3, 1, 2))
+            if sensor == "rgb":
+                block.div_(255.0)
+            c += x.shape[-1]
+    if size is not None and tuple(size) != (height, width):
+        out_height, out_width = size
+        if out_height <= height and out_width <= width:
+            pair = F.interpolate(pair, size=(out_height, out_width), mode="area")
         else:
-            pair = F.interpolate(pair, size=(height, width), mode="bilinear", align_corners=False)
+            pair = F.interpolate(pair, size=(out_height, out_width), mode="bilinear", align_corners=False)
     return pair.contiguous()
 
 

@@ -85,9 +85,10 @@ ACTION_NAMES = ("forward", "left", "right")
 """Metric groups of the VO action indices 0, 1, 2 (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)."""
 
 RESUMABLE_FIELDS = ("epochs", "patience", "min_delta", "val_tta", "checkpoint_every", "log_every", "num_workers",
-                    "bf16")
+                    "bf16", "lr")
 """``VOTrainConfig`` fields a resume may change: they bound, stop, report or speed up the run (bf16 changes only the
-rounding of its steps)."""
+rounding of its steps), or lower the learning rate for the rest of it (a step decay by hand: resume with ``lr``
+lowered; the Adam moments carry over, the ``resume`` log event records the old and new rate)."""
 
 OTHER_STAGES = ("policy", "policy_train")
 """Config sections of other stages: a VO checkpoint's resume ignores them."""
@@ -409,6 +410,9 @@ def train(
                 optimizer.load_state_dict(state["optimizer"])
             except (ValueError, KeyError) as err:
                 raise CheckpointError(f"{last_path}: optimizer state does not fit the model: {err}") from err
+            resumed_lr = optimizer.param_groups[0]["lr"]
+            for group in optimizer.param_groups:  # the resuming config's rate wins (RESUMABLE_FIELDS)
+                group["lr"] = tc.lr
             epoch, batches_done, step = state["epoch"], state["batches_done"], state["step"]
             best_val_loss, best_epoch = state["best_val_loss"], state["best_epoch"]
             epochs_since_best, stopped_early = state["epochs_since_best"], state["stopped_early"]
@@ -457,8 +461,10 @@ def train(
                 "init_families": init_families,
             }
 
+        lr_change = {"lr_from": resumed_lr, "lr": tc.lr} if state is not None else {}
         log("resume" if state is not None else "start", step=step, epoch=epoch, batches_done=batches_done,
-            world_size=world, seed=tc.seed, exact=state is None or pending_rng is not None, config=config.to_dict())
+            world_size=world, seed=tc.seed, exact=state is None or pending_rng is not None, **lr_change,
+            config=config.to_dict())
         interrupted = max_steps is not None and step >= max_steps
         stop.install()
         bar = tqdm(file=sys.stderr, disable=not (info.is_main and progress), unit="step", dynamic_ncols=True)
