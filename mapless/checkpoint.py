@@ -139,6 +139,15 @@ class StopRequest:
         return flag
 
 
+def leave_stop_signals_to_parent(worker_id: int | None = None) -> None:
+    """In a worker process (a DataLoader ``worker_init_fn``, a vector-env worker): ignore SIGINT and SIGTERM, which
+    Ctrl-C or ``kill`` of the process group also deliver here, so that the parent's ``StopRequest`` finishes its
+    step, checkpoints and shuts its workers down itself (a worker dying first would fail the parent's next read).
+    A parent that dies instead still takes its workers with it (DataLoader and vector-env workers watch it)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def half_weights(weights: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """``weights`` with every float32/float64 tensor stored as float16 (half the bytes of a shipped checkpoint).
     ``load_state_dict`` copies them back into the model's float32 parameters; integer tensors are kept."""

@@ -26,6 +26,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or a positive integer, got {value}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
@@ -375,7 +382,7 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
     from mapless.vo.train import train
 
     config = _with_families(_config(args), args.families)
-    overrides = {"bf16": True if args.bf16 else None, "lr": args.lr}
+    overrides = {"bf16": True if args.bf16 else None, "lr": args.lr, "num_workers": args.workers}
     config = replace(config, vo_train=replace(config.vo_train, **{k: v for k, v in overrides.items() if v is not None}))
     if args.online:
         train_data = OnlinePairDataset(config, "train", args.seed, num_pairs=args.online_pairs)
@@ -584,6 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast forward (2x faster on AMX CPUs)")
     p.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: preset, the paper's 1e-4); "
                    "resuming with a lower one continues at it (a step decay by hand)")
+    p.add_argument("--workers", type=_non_negative_int, default=None,
+                   help="DataLoader worker processes reading / rendering pairs (default: preset, 0 = in this process)")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_vo_train)

@@ -390,9 +390,18 @@ def test_vo_train_lr_override_is_recorded_and_a_bad_lr_is_refused(tmp_path, caps
     assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "3e-4",
                  "--max-steps", "1"]) == 0
     assert read_checkpoint(out / "last.pt")["config"]["vo_train"]["lr"] == 3e-4
+    # The resume lowers the rate (a step decay) and reads the shards with a spawned worker.
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "1e-4",
+                 "--workers", "1", "--max-steps", "2"]) == 0
+    resumed = read_checkpoint(out / "last.pt")
+    assert resumed["step"] == 2 and resumed["config"]["vo_train"]["lr"] == 1e-4
+    assert resumed["config"]["vo_train"]["num_workers"] == 1
+    assert [g["lr"] for g in resumed["optimizer"]["param_groups"]] == [1e-4]
     capsys.readouterr()
     assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--lr", "0"]) == 2
     assert "--lr: must be a positive number" in assert_one_error_line(capsys, "--lr")
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--workers", "-1"]) == 2
+    assert "--workers: must be 0 or a positive integer" in assert_one_error_line(capsys, "--workers")
 
 
 def test_vo_eval_on_another_house_family_needs_families(tmp_path, capsys):

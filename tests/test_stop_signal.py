@@ -45,3 +45,56 @@ def test_cli_exit_code_is_128_plus_the_signal(capsys):
     assert _signal_exit("vo train", {"signal": "SIGTERM", "last_checkpoint": "out/last.pt"}) == 128 + 15
     assert _signal_exit("policy train", {"signal": "SIGINT", "last_checkpoint": "x"}) == 128 + 2
     assert "out/last.pt" in capsys.readouterr().err
+
+
+_GROUP_KILL_SCRIPT = r"""
+import json, sys
+from dataclasses import replace
+import numpy as np
+from mapless.config import TINY
+from mapless.vo.train import train
+
+rng = np.random.default_rng(0)
+pairs = []
+for i in range(64):
+    rgb = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    depth = rng.random((64, 64, 1), dtype=np.float32)
+    pairs.append(dict(rgb_t=rgb, depth_t=depth, rgb_t1=rgb, depth_t1=depth, action=1 + i % 3,
+                      egomotion=np.zeros(4, np.float32)))
+config = replace(TINY, vo_train=replace(TINY.vo_train, batch_size=8, num_workers=1, log_every=1,
+                                        checkpoint_every=10_000))
+summary = train(config, pairs, pairs[:8], sys.argv[1], epochs=10_000, progress=False)
+print(json.dumps({"signal": summary["signal"], "step": summary["step"], "interrupted": summary["interrupted"]}))
+"""
+
+
+def test_sigterm_to_the_process_group_checkpoints_despite_dataloader_workers(tmp_path):
+    """``kill -TERM -PGID`` (or Ctrl-C in a terminal) reaches the trainer and its spawned DataLoader worker alike:
+    the worker must leave it to the trainer, which checkpoints and exits cleanly instead of failing on a dead
+    worker."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    from mapless.vo.train import read_checkpoint
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-c", _GROUP_KILL_SCRIPT, str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        log = out / "log.jsonl"
+        while not (log.exists() and '"event": "train"' in log.read_text()):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "training never started"
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["signal"] == "SIGTERM" and summary["interrupted"]
+    assert read_checkpoint(out / "last.pt")["step"] == summary["step"] >= 1

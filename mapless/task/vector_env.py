@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import signal
 import time
 import traceback
 import weakref
@@ -55,6 +54,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
+from mapless.checkpoint import leave_stop_signals_to_parent
 from mapless.config import Config
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode
@@ -293,8 +293,7 @@ def _worker(
     exception is sent back as ("error", (message, traceback))."""
     # Ctrl-C and SIGTERM to the process group are the parent's to handle (a trainer finishes its update, checkpoints
     # and closes us); a parent that dies instead hangs up, and the loop below returns.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    leave_stop_signals_to_parent()
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
     envs: list[PointNavEnv] = []

@@ -100,6 +100,7 @@ from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_in
 from tqdm import tqdm
 
 from mapless import __version__
+from mapless.checkpoint import leave_stop_signals_to_parent
 from mapless.config import CPU, PAPER, SPLITS, TINY, Config
 from mapless.errors import MaplessError
 from mapless.scenes.catalog import load_scene
@@ -926,8 +927,9 @@ class OnlinePairDataset(IterableDataset):
 
 
 def online_loader(dataset: OnlinePairDataset, batch_size: int, num_workers: int, **kwargs: Any) -> DataLoader:
-    """A DataLoader over an online dataset with spawned workers (a forked GL context hangs); ``kwargs`` go to
-    DataLoader."""
+    """A DataLoader over an online dataset with spawned workers (a forked GL context hangs) that leave SIGINT /
+    SIGTERM of the process group to the trainer (``leave_stop_signals_to_parent``); ``kwargs`` go to DataLoader."""
     if num_workers > 0:
         kwargs.setdefault("multiprocessing_context", "spawn")
+        kwargs.setdefault("worker_init_fn", leave_stop_signals_to_parent)
     return DataLoader(dataset, batch_size=batch_size, num_workers=num_workers, **kwargs)

@@ -67,6 +67,7 @@ from mapless.checkpoint import (
     all_rng_states,
     config_differences,
     json_safe,
+    leave_stop_signals_to_parent,
     load_checkpoint,
     save_checkpoint,
     save_weights_only,
@@ -159,7 +160,9 @@ def make_loader(data: Any, batch_size: int, collate: Any, num_workers: int, indi
     that making an iterator never draws from the global torch RNG."""
     generator = torch.Generator().manual_seed(seed)
     # Spawned workers: a worker forked from a process with a GL context hangs (online data renders in workers).
-    context = {"multiprocessing_context": "spawn"} if num_workers > 0 else {}
+    # They leave Ctrl-C / SIGTERM of the process group to this process (checkpoint first, then shut them down).
+    context = ({"multiprocessing_context": "spawn", "worker_init_fn": leave_stop_signals_to_parent}
+               if num_workers > 0 else {})
     if _is_map_style(data):
         return DataLoader(data, batch_size=batch_size, sampler=indices, collate_fn=collate,
                           num_workers=num_workers, generator=generator, **context)
