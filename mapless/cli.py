@@ -255,7 +255,8 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
 
     config = _config(args)
     overrides = {f"{args.stage}_steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
-                 "dagger_beta_start": args.beta_start, "dagger_beta_end": args.beta_end}
+                 "dagger_beta_start": args.beta_start, "dagger_beta_end": args.beta_end,
+                 "linear_lr_decay": True if args.linear_lr_decay else None}
     try:
         config = replace(config, policy_train=replace(config.policy_train,
                                                       **{k: v for k, v in overrides.items() if v is not None}))
@@ -527,6 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beta-end", type=float, default=None, help="dagger: expert probability at the stage end")
     p.add_argument("--terminal-reward", choices=("success", "spl"), default=None,
                    help="terminal reward 2.5 x Success (default) or 2.5 x SPL (the paper's last stage)")
+    p.add_argument("--linear-lr-decay", action="store_true",
+                   help="ppo: decay the lr linearly to 0 over the stage's steps (habitat's use_linear_lr_decay); "
+                   "also switches it on when resuming a run")
     p.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out")
     p.add_argument("--seed", type=int, default=None)
     p.set_defaults(func=cmd_policy_train)

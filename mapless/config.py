@@ -442,6 +442,10 @@ class PolicyTrainConfig:
     """Mini-batches per pass, split over environments so every sequence stays whole (HL: 2)."""
     lr: float = 2.5e-4
     """Adam learning rate of PPO (HL: 2.5e-4)."""
+    linear_lr_decay: bool = False
+    """PPO's rate decays linearly to 0 over the stage: each update runs at lr x (1 - env steps so far / ppo_steps)
+    (HL's use_linear_lr_decay: off in its DD-PPO PointNav config, on in ppo_pointnav.yaml). A resume may switch it
+    on for the rest of a run."""
     adam_eps: float = 1e-5
     """Adam epsilon (HL: 1e-5)."""
     clip: float = 0.2

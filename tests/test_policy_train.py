@@ -31,6 +31,7 @@ from mapless.policy.train import (
     ppo_minibatch_loss,
     read_policy_checkpoint,
     shard_episodes,
+    stage_lr,
     train_policy,
 )
 from mapless.policy.ppo import compute_gae
@@ -274,3 +275,28 @@ def test_policy_train_checkpoints_after_the_signalled_update_and_resumes(tiny_ep
     monkeypatch.setattr(policy_train.Collector, "collect", original)
     resumed = train_policy(config, "ppo", tiny_episodes, tmp_path, progress=False)
     assert resumed["finished"] and resumed["update"] == 5 and resumed["signal"] is None
+
+
+def test_stage_lr_is_constant_or_decays_linearly_to_zero():
+    tc = replace(CPU.policy_train, lr=2e-4, il_lr=5e-4)
+    assert stage_lr(tc, "ppo", 500, 1000) == 2e-4 and stage_lr(tc, "dagger", 500, 1000) == 5e-4
+    decaying = replace(tc, linear_lr_decay=True)
+    assert stage_lr(decaying, "ppo", 0, 1000) == 2e-4
+    assert stage_lr(decaying, "ppo", 250, 1000) == pytest.approx(1.5e-4)
+    assert stage_lr(decaying, "ppo", 1200, 1000) == 0.0
+    assert stage_lr(decaying, "bc", 250, 1000) == 5e-4  # imitation keeps its rate
+
+
+def test_ppo_resumed_with_linear_lr_decay_runs_each_update_at_the_decayed_rate(tiny_episodes, tmp_path):
+    config = replace(TINY, policy_train=replace(TINY.policy_train, ppo_steps=160))  # 5 updates of 32 env steps
+    train_policy(config, "ppo", tiny_episodes, tmp_path, progress=False, max_updates=2)
+    decaying = replace(config, policy_train=replace(config.policy_train, linear_lr_decay=True))
+    done = train_policy(decaying, "ppo", tiny_episodes, tmp_path, progress=False)
+    assert done["finished"] and done["update"] == 5
+    updates = [e for e in map(json.loads, (tmp_path / "log.jsonl").read_text().splitlines()) if e["event"] == "update"]
+    lr = config.policy_train.lr
+    assert [u["lr"] for u in updates[:2]] == [lr, lr]
+    assert [u["lr"] for u in updates[2:]] == pytest.approx([lr * (1 - s / 160) for s in (64, 96, 128)])
+    state = read_policy_checkpoint(tmp_path / "last.pt")
+    assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(lr * (1 - 128 / 160))
+    assert state["config"]["policy_train"]["linear_lr_decay"] is True

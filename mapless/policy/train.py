@@ -70,7 +70,8 @@ STAGES = ("bc", "dagger", "ppo")
 CHECKPOINT_FORMAT = "mapless.policy.checkpoint/1"
 """The ``format`` entry of every policy checkpoint."""
 
-RESUMABLE_FIELDS = ("bc_steps", "dagger_steps", "ppo_steps", "checkpoint_every", "log_every", "train_episodes")
+RESUMABLE_FIELDS = ("bc_steps", "dagger_steps", "ppo_steps", "checkpoint_every", "log_every", "train_episodes",
+                    "linear_lr_decay")
 """``PolicyTrainConfig`` fields a resume may change (budgets and reporting)."""
 
 _REQUIRED_KEYS = ("model", "optimizer", "config", "stage", "update", "env_steps", "rng", "world_size")
@@ -325,6 +326,16 @@ def stage_budget(config: Config, stage: str) -> int:
     return {"bc": tc.bc_steps, "dagger": tc.dagger_steps, "ppo": tc.ppo_steps}[stage]
 
 
+def stage_lr(tc: Any, stage: str, env_steps: int, budget: int) -> float:
+    """Adam rate of the update that starts after ``env_steps`` of the stage's ``budget``: ``il_lr`` for imitation,
+    ``lr`` for PPO, times ``1 - env_steps / budget`` (never below 0) when ``linear_lr_decay`` is on."""
+    if stage != "ppo":
+        return tc.il_lr
+    if not tc.linear_lr_decay or budget <= 0:
+        return tc.lr
+    return tc.lr * max(0.0, 1.0 - env_steps / budget)
+
+
 def train_policy(
     config: Config,
     stage: str,
@@ -431,6 +442,9 @@ def train_policy(
             frac = min(1.0, env_steps / budget) if budget else 1.0
             beta = {"bc": 1.0, "ppo": 0.0}.get(
                 stage, tc.dagger_beta_start + (tc.dagger_beta_end - tc.dagger_beta_start) * frac)
+            lr = stage_lr(tc, stage, env_steps, budget)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             preemption = Preemption(store, update, world, tc) if store is not None else None
             model.eval()
             rollout, finished = collector.collect(tc.rollout_steps, beta, stop_early=preemption)
@@ -474,7 +488,7 @@ def train_policy(
             if update % tc.log_every == 0:
                 last = {k: float(np.mean(v)) for k, v in stats.items()}
                 last.update(
-                    beta=beta, rollout_steps=rollout.steps, env_steps_per_s=steps_all / elapsed,
+                    beta=beta, lr=lr, rollout_steps=rollout.steps, env_steps_per_s=steps_all / elapsed,
                     collect_s=t_collect, update_s=elapsed - t_collect,
                     explained_variance=explained_variance(rollout.values.flatten(), returns.flatten()),
                     episodes=len(recent),
