@@ -636,7 +636,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="folder with a collected train/ split (default: collect a temp one)")
     p.add_argument("--steps", type=_positive_int, default=20, help="training steps per timed run")
     p.add_argument("--repeats", type=_positive_int, default=3)
-    p.add_argument("--workers", type=int, default=2, help="DataLoader workers (static and online)")
+    p.add_argument("--workers", type=_non_negative_int, default=2,
+                   help="DataLoader workers of the online mode and of the second static mode (the first reads as "
+                   "vo train does, with the preset's workers)")
     p.set_defaults(func=cmd_bench_vo)
     p = bench.add_parser("ppo", help="PPO training env-steps/s vs the bare vector env's")
     common(p)

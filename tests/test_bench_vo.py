@@ -15,11 +15,13 @@ def test_bench_vo_tiny_keys_and_positive_numbers():
     assert result["preset"] == "tiny" and result["steps"] == 2 and result["repeats"] == 2
     assert result["num_workers"] == 1 and result["warmup_steps"] == WARMUP_STEPS and result["warmup_excluded"]
     assert result["batch_size"] == result["config"]["vo_train"]["batch_size"] and result["torch_threads"] >= 1
-    for key in ("in_memory_samples_per_s", "static_samples_per_s", "online_samples_per_s"):
+    assert result["static_num_workers"] == result["config"]["vo_train"]["num_workers"]
+    for key in ("in_memory_samples_per_s", "static_samples_per_s", "static_workers_samples_per_s",
+                "online_samples_per_s"):
         runs, median = result[key]["runs"], result[key]["median"]
         assert len(runs) == 2 and all(r > 0 for r in runs)
         assert min(runs) <= median <= max(runs)
-    for mode in ("static", "online"):
+    for mode in ("static", "static_workers", "online"):
         ratio = result[f"ratio_{mode}_to_in_memory"]
         assert ratio > 0
         expected = result[f"{mode}_samples_per_s"]["median"] / result["in_memory_samples_per_s"]["median"]

@@ -7,10 +7,13 @@ in every mode) fed by:
 
 * ``in_memory``: batches already collated by ``collate_pairs`` and held in RAM (the upper bound: no loading, no
   decoding, no collation in the timed loop);
-* ``static``: a DataLoader over ``PairShardDataset`` (sha256-verified shards) with ``num_workers`` spawned workers
-  and ``collate_pairs``, as ``mapless.vo.train.make_loader`` builds it; without ``data_dir`` a train split of
-  ``batch_size x (WARMUP_STEPS + steps x repeats)`` pairs is collected into a temporary directory first (the pairs
-  the in-memory mode also uses), so no timed run crosses an epoch boundary;
+* ``static``: a DataLoader over ``PairShardDataset`` (sha256-verified shards) and ``collate_pairs``, as
+  ``mapless.vo.train.make_loader`` builds it, with the preset's ``vo_train.num_workers`` (what ``mapless vo train``
+  runs; 0 for ``cpu``: read in the training process); ``static_workers``: the same with ``num_workers`` spawned
+  workers. On 2 cores a worker process costs more than it saves: it preempts one of the two threads of every
+  parallel op of the step, which then waits for it. Without ``data_dir`` a train split of ``batch_size x
+  (WARMUP_STEPS + steps x repeats)`` pairs is collected into a temporary directory first (the pairs the in-memory
+  mode also uses), so no timed run crosses an epoch boundary;
 * ``online``: ``OnlinePairDataset`` (endless) through ``online_loader`` with ``num_workers`` spawned workers.
 
 Each mode gets its own loader, built and warmed up by ``WARMUP_STEPS`` untimed steps (worker start-up, GL context,
@@ -19,7 +22,7 @@ the loader's workers are shut down before the next mode starts, so no mode's wor
 Both pipelines use a shuffle buffer of ``shuffle_buffer`` pairs (default: one batch; the training defaults of
 1000 / 256 would, on a benchmark-sized split, read everything during warm-up and time only the buffer's drain).
 Figures are samples (pairs) per second, medians of the runs, all runs reported, and the ratios pipeline /
-in-memory (target: >= 0.9 for both).
+in-memory (target: >= 0.9 for static and online).
 
 ``bench_vo`` is the single entry point (the CLI prints ``json.dumps`` of its result); progress goes to stderr.
 """
@@ -91,9 +94,14 @@ def bench_vo(
         in_memory = _measure(config, iter(batches), steps, repeats, seed)
         del batches
 
+        static_workers = config.vo_train.num_workers
+        _log(f"[bench_vo] {preset}: static shards as vo train reads them, {static_workers} workers "
+             f"({repeats} x {steps} steps)")
+        static = _measure(config, iter(make_loader(shards, batch, collate, static_workers, None, seed)), steps,
+                          repeats, seed)
         _log(f"[bench_vo] {preset}: static shards, {num_workers} workers ({repeats} x {steps} steps)")
-        static = _measure(config, iter(make_loader(shards, batch, collate, num_workers, None, seed)), steps, repeats,
-                          seed)
+        static_n = _measure(config, iter(make_loader(shards, batch, collate, num_workers, None, seed)), steps,
+                            repeats, seed)
 
     _log(f"[bench_vo] {preset}: online, {num_workers} spawned workers ({repeats} x {steps} steps)")
     online_data = OnlinePairDataset(config, "train", seed, shuffle_buffer=buffer)
@@ -119,9 +127,12 @@ def bench_vo(
         "data_dir": str(data_dir) if data_dir is not None else None,
         "seed": seed,
         "in_memory_samples_per_s": in_memory,
+        "static_num_workers": static_workers,
         "static_samples_per_s": static,
+        "static_workers_samples_per_s": static_n,
         "online_samples_per_s": online,
         "ratio_static_to_in_memory": static["median"] / in_memory["median"],
+        "ratio_static_workers_to_in_memory": static_n["median"] / in_memory["median"],
         "ratio_online_to_in_memory": online["median"] / in_memory["median"],
         "target_ratio": 0.9,
         "config": config.to_dict(),
