@@ -166,12 +166,14 @@ def test_training_for_fifty_steps_learns_the_shift(tmp_path):
 @pytest.mark.parametrize("stop_at", [4, 5], ids=["mid-epoch", "epoch-end"])
 def test_interrupted_and_resumed_run_is_bitwise_the_uninterrupted_one(tmp_path, deterministic, stream, stop_at):
     """40 pairs / batch 8 = 5 steps per epoch, 2 epochs; checkpoint_every 3 makes the resume point (step 4 or 5)
-    differ from the last periodic checkpoint, and step 5 ends epoch 0 before its validation."""
+    differ from the last periodic checkpoint. Step 5 ends epoch 0: map-style data (known length) validates it before
+    stopping, a stream (length unknown) stops before its validation and the resume runs it."""
     samples, val_data = _pairs(40, seed=1), _pairs(12, seed=2)
     data = (lambda: _EpochStream(samples, seed=7)) if stream else (lambda: samples)
     whole = train(FAST, data(), val_data, tmp_path / "whole", epochs=2, progress=False)
     first = train(FAST, data(), val_data, tmp_path / "split", epochs=2, max_steps=stop_at, progress=False)
-    assert first["interrupted"] and first["step"] == stop_at and first["history"] == []
+    assert first["interrupted"] and first["step"] == stop_at
+    assert len(first["history"]) == (1 if stop_at == 5 and not stream else 0)
     resumed = train(FAST, data(), val_data, tmp_path / "split", epochs=2, progress=False)
     assert resumed["step"] == whole["step"] == 10 and not resumed["interrupted"]
     for name in ("last.pt", "best.pt"):
@@ -538,3 +540,15 @@ def test_vo_train_checkpoints_at_the_signalled_step_and_resumes_exactly(tmp_path
     _assert_identical(read_checkpoint(tmp_path / "whole" / "last.pt"), read_checkpoint(tmp_path / "split" / "last.pt"),
                       "last.pt")
     assert signal.getsignal(signum) == handler
+
+
+def test_max_steps_on_an_epochs_last_batch_validates_that_epoch(tmp_path):
+    data, val_data = _pairs(16, seed=7), _pairs(8, seed=8)  # batch 8: 2 steps per epoch
+    stopped = train(FAST, data, val_data, tmp_path / "stopped", epochs=3, max_steps=4, progress=False)
+    assert stopped["interrupted"] and stopped["step"] == 4 and stopped["epochs_completed"] == 2
+    assert [h["step"] for h in stopped["history"]] == [2, 4] and (tmp_path / "stopped" / "best.pt").exists()
+    whole = train(FAST, data, val_data, tmp_path / "whole", epochs=3, progress=False)
+    resumed = train(FAST, data, val_data, tmp_path / "stopped", epochs=3, progress=False)
+    assert resumed["step"] == whole["step"] == 6 and len(resumed["history"]) == 3
+    _assert_identical(read_checkpoint(tmp_path / "whole" / "last.pt"),
+                      read_checkpoint(tmp_path / "stopped" / "last.pt"), "last.pt")

@@ -355,7 +355,8 @@ def train(
     ``RESUMABLE_FIELDS``, else CheckpointError names the file and leaves it untouched. ``resume=False`` starts
     afresh and overwrites the directory's checkpoints and ``log.jsonl``. ``max_steps`` stops after that many
     optimizer steps in total (counting those before a resume), writing ``last.pt`` first: an interruption a
-    later call resumes exactly. A run that stopped early or finished its epochs returns at once on resume.
+    later call resumes exactly (when the step is an epoch's last batch, of data of known length, that epoch is
+    validated first, as in the uninterrupted run). A run that stopped early or finished its epochs returns at once on resume.
     ``init``: a VO checkpoint whose weights start a fresh run (fine-tuning, e.g. on another house family; its
     model config must equal ``config.vo``); recorded in the checkpoints with the house families it was trained on
     (``init_families``, for Table 2), ignored when resuming.
@@ -515,8 +516,8 @@ def train(
                 if signalled or (max_steps is not None and step >= max_steps):
                     interrupted = True
                     break
-            if interrupted:
-                break
+            if interrupted and (signalled or n_batches is None or batches_done < n_batches):
+                break  # mid-epoch; max_steps on an epoch's last batch still validates that epoch (below)
 
             # Validate, keep the best, stop early.
             metrics = evaluate_vo(model, val_data, tta=False, batch_size=tc.batch_size, num_workers=tc.num_workers)
