@@ -234,6 +234,25 @@ def test_malformed_episodes_file_is_one_error_line(tmp_path, episodes_file, caps
     assert not out.exists()
 
 
+def test_a_missing_scene_late_in_the_episodes_file_fails_before_any_episode_runs(tmp_path, episodes_file, capsys,
+                                                                                 monkeypatch):
+    from mapless.eval import runner
+
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        episodes = json.load(f)["episodes"]
+    missing = {**episodes[0], "episode_id": "late", "scene_id": "data/scene_datasets/gibson/Nowhere.glb"}
+    path = tmp_path / "late.json.gz"
+    path.write_bytes(gzip.compress(json.dumps({"episodes": [*episodes, missing]}).encode()))
+    ran = []
+    original = runner.run_episode
+    monkeypatch.setattr(runner, "run_episode", lambda *a, **k: ran.append(1) or original(*a, **k))
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(path), "--json",
+                 str(out)]) == 2
+    assert_one_error_line(capsys, str(path), "Nowhere.glb", "no such scene file")
+    assert ran == [] and not out.exists()
+
+
 def test_unknown_preset_is_one_error_line(capsys):
     assert main(["eval", "--agent", "planner", "--preset", "huge", "--episodes", "1"]) == 2
     line = assert_one_error_line(capsys, "'huge'")

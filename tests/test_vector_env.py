@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mapless.config import TINY
+from mapless.scenes.catalog import SceneError
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import generate_split_episodes
 from mapless.task.vector_env import VectorPointNavEnv
@@ -90,14 +91,22 @@ def test_matches_in_process_envs_with_autoreset(shards):
         venv.step(np.array([1, 1]))
 
 
-def test_worker_error_surfaces_and_cleans_up(shards):
-    bad = [replace(shards[1][0], scene_id="missing/no_such_scene.glb")]
+def test_worker_error_surfaces_and_cleans_up(shards, tmp_path):
+    garbage = tmp_path / "garbage.glb"
+    garbage.write_bytes(b"not a glTF binary at all")
+    bad = [replace(shards[1][0], scene_id=str(garbage))]
     venv = VectorPointNavEnv(CONFIG, [shards[0], bad], sensors=False, timeout_s=60)
     processes, shm_names = _resources(venv)
-    with pytest.raises(RuntimeError, match=r"worker 1: SceneError: .*no_such_scene\.glb: no such scene file"):
+    with pytest.raises(RuntimeError, match=r"worker 1: SceneError: .*garbage\.glb"):
         venv.reset()
     assert venv.closed
     _assert_released(processes, shm_names)
+
+
+def test_a_missing_scene_file_fails_before_any_worker_starts(shards):
+    bad = [replace(shards[1][0], scene_id="missing/no_such_scene.glb")]
+    with pytest.raises(SceneError, match=r"episode shard 1: scene 'missing/no_such_scene\.glb': .*no such scene file"):
+        VectorPointNavEnv(CONFIG, [shards[0], bad], sensors=False, timeout_s=60)
 
 
 def test_dead_worker_surfaces_and_garbage_collection_cleans_up(shards):

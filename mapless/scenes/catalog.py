@@ -8,6 +8,7 @@ given.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +42,18 @@ def resolve_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
         if candidate.exists():
             return candidate
     return path
+
+
+def check_scene_files(scene_ids: Iterable[str], scenes_dir: str | Path | None, source: str) -> None:
+    """SceneError naming ``source`` and the first scene id whose mesh file does not exist (procedural ids are
+    generated, not read): the cheap check a run makes before its first episode, so that a missing scene in the
+    middle of an episodes file does not fail the run after hours of earlier episodes."""
+    for sid in dict.fromkeys(scene_ids):
+        if parse_scene_id(sid) is None:
+            path = resolve_mesh_path(sid, scenes_dir)
+            if not path.is_file():
+                looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
+                raise SceneError(f"{source}: scene {sid!r}: {path}: no such scene file{looked}")
 
 
 def load_scene(

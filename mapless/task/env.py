@@ -44,7 +44,7 @@ from gymnasium import spaces
 
 from mapless.config import Config
 from mapless.geometry import compose, make_pose, polar_goal, relative
-from mapless.scenes.catalog import Scene, SceneCache, SceneError
+from mapless.scenes.catalog import Scene, SceneCache, SceneError, check_scene_files
 from mapless.sim.actuation_noise import STOP, sample_egomotion
 from mapless.sim.renderer import Renderer
 from mapless.task import metrics
@@ -68,6 +68,7 @@ class PointNavEnv(gym.Env):
     ) -> None:
         if not episodes:
             raise EpisodeError(f"{source}: no episodes")
+        check_scene_files((e.scene_id for e in episodes), scenes_dir, source)  # before any episode runs
         self.config = config
         self.episodes = list(episodes)
         self.sensors = sensors

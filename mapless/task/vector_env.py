@@ -56,6 +56,7 @@ from gymnasium.vector.utils import batch_space
 
 from mapless.checkpoint import leave_stop_signals_to_parent
 from mapless.config import Config
+from mapless.scenes.catalog import check_scene_files
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode
 from mapless.task.oracles import HeuristicPlanner, ShortestPathFollower
@@ -89,6 +90,7 @@ class VectorPointNavEnv:
         if not episode_shards:
             raise ValueError("VectorPointNavEnv needs at least one episode shard")
         for i, shard in enumerate(episode_shards):
+            check_scene_files((e.scene_id for e in shard), scenes_dir, f"episode shard {i}")
             if not shard:
                 raise ValueError(f"episode shard {i} is empty")
         if lp_num_threads is not None and lp_num_threads < 0:
