@@ -132,3 +132,51 @@ def test_rejects_bad_arguments(shards):
         VectorPointNavEnv(CONFIG, [shards[0], []])
     with pytest.raises(ValueError, match="at least one"):
         VectorPointNavEnv(CONFIG, [])
+
+
+_STOPPED_GROUP_SCRIPT = r"""
+import sys, time
+from dataclasses import replace
+import numpy as np
+from mapless.config import TINY
+from mapless.task.episodes import generate_split_episodes
+from mapless.task.vector_env import VectorPointNavEnv
+
+config = replace(TINY, task=replace(TINY.task, max_episode_steps=4))
+episodes = generate_split_episodes("test", 4, config)
+with VectorPointNavEnv(config, [episodes[:2], episodes[2:]], sensors=False) as venv:
+    venv.reset(seed=0)
+    venv.timeout_s = 2.0  # after the workers' start-up (imports, scenes), which takes longer
+    print("ready", flush=True)
+    end = time.monotonic() + 8.0
+    steps = 0
+    while time.monotonic() < end:
+        venv.step(np.array([1, 2]))
+        steps += 1
+print("done", steps, flush=True)
+"""
+
+
+def test_a_stopped_and_continued_process_group_is_no_timeout():
+    """Ctrl-Z then ``fg`` (SIGSTOP / SIGCONT of the whole group) for longer than ``timeout_s``: the parent must not
+    count the stopped time as its worker's silence."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", _STOPPED_GROUP_SCRIPT], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
+        time.sleep(0.5)  # mid-loop: the parent is waiting on a worker's answer most of the time
+        os.killpg(proc.pid, signal.SIGSTOP)
+        time.sleep(4.0)  # twice timeout_s
+        os.killpg(proc.pid, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stderr
+    assert stdout.split()[0] == "done" and int(stdout.split()[1]) > 0

@@ -28,7 +28,8 @@ and moves it to its next episode, like ``PointNavEnv.reset``.
 **Processes**: workers use the ``spawn`` start method, so no GL context is ever inherited (a forked child of a
 process that made one hangs, RENDERER_FACTS), and set ``LP_NUM_THREADS`` (llvmpipe rasterizer threads, read at
 context creation) before their env creates a renderer. A worker exception, a worker that dies, or one that does
-not answer within ``timeout_s`` raises ``RuntimeError`` in the parent naming the worker; the vector env is then
+not answer within ``timeout_s`` (of the parent's waiting while it runs: time the process group spends stopped, by
+Ctrl-Z or SIGSTOP, does not count) raises ``RuntimeError`` in the parent naming the worker; the vector env is then
 closed. ``close()`` (also run on garbage collection and at interpreter exit) stops the workers and unlinks the
 shared memory.
 
@@ -67,6 +68,10 @@ EXPERTS = {"planner": HeuristicPlanner, "follower": ShortestPathFollower}
 
 _SHUTDOWN_JOIN_S = 5.0
 """How long ``close`` waits for a worker to exit on its own before terminating it."""
+
+
+_POLL_SLICE_S = 1.0
+"""The parent waits for a worker's answer in slices of this many seconds, counting each as its length only."""
 
 
 class VectorPointNavEnv:
@@ -222,8 +227,12 @@ class VectorPointNavEnv:
 
     def _receive(self, index: int) -> Any:
         conn = self._conns[index]
-        if not conn.poll(self.timeout_s):
-            raise self._failure(index, f"no answer within {self.timeout_s:g} s")
+        waited = 0.0
+        while not conn.poll(min(_POLL_SLICE_S, self.timeout_s - waited)):
+            # Time this process spent stopped (Ctrl-Z, SIGSTOP) does not count: a slice counts at most its length.
+            waited += _POLL_SLICE_S
+            if waited >= self.timeout_s:
+                raise self._failure(index, f"no answer within {self.timeout_s:g} s")
         try:
             status, payload = conn.recv()
         except EOFError as err:
