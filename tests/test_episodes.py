@@ -387,7 +387,6 @@ def test_episodes_for_a_missing_scene_raise_a_mapless_error_naming_the_scene_fil
     path = write_json_gz(tmp_path / "ghost.json.gz", {"episodes": [
         habitat_episode("g0", "scenes/ghost.glb", [1.0, 0.0, 1.0], [3.0, 0.0, 1.0], geodesic=2.0)]})
     episodes = load_episodes(path)  # the file itself is well formed
-    env = PointNavEnv(TINY, episodes, scenes_dir=tmp_path, sensors=False, source=str(path))
-    with pytest.raises(MaplessError) as err:
-        env.reset(seed=0)
-    assert "ghost.glb" in str(err.value)
+    with pytest.raises(MaplessError) as err:  # before any episode: the env checks its scene files upfront
+        PointNavEnv(TINY, episodes, scenes_dir=tmp_path, sensors=False, source=str(path))
+    assert "ghost.glb" in str(err.value) and str(path) in str(err.value)
