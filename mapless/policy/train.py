@@ -72,7 +72,7 @@ CHECKPOINT_FORMAT = "mapless.policy.checkpoint/1"
 
 RESUMABLE_FIELDS = ("bc_steps", "dagger_steps", "ppo_steps", "checkpoint_every", "log_every", "train_episodes",
                     "linear_lr_decay")
-"""``PolicyTrainConfig`` fields a resume may change (budgets and reporting)."""
+"""``PolicyTrainConfig`` fields a resume may change (budgets, reporting, and switching the PPO lr decay on)."""
 
 _REQUIRED_KEYS = ("model", "optimizer", "config", "stage", "update", "env_steps", "rng", "world_size")
 
@@ -388,8 +388,8 @@ def train_policy(
         random.seed(tc.seed + rank)
         generator = torch.Generator().manual_seed(tc.seed + rank)
         model = build_policy(config).to(device)
-        lr = tc.lr if stage == "ppo" else tc.il_lr
-        optimizer = torch.optim.Adam(model.parameters(), lr=lr, eps=tc.adam_eps)
+        budget = stage_budget(config, stage)
+        optimizer = torch.optim.Adam(model.parameters(), lr=stage_lr(tc, stage, 0, budget), eps=tc.adam_eps)
         update = env_steps = 0
         if init_state is not None:
             init_diffs = config_differences(init_state["config"].get("policy", {}), config.to_dict()["policy"])
@@ -406,7 +406,6 @@ def train_policy(
             if state["world_size"] == world:
                 set_rng_state(state["rng"][rank], {"sampling": generator})
         ddp_model = DistributedDataParallel(model) if world > 1 else model
-        budget = stage_budget(config, stage)
         expert = tc.expert if stage != "ppo" else None
 
         run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main)

@@ -44,16 +44,25 @@ def resolve_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
     return path
 
 
+def existing_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
+    """``resolve_mesh_path``, or SceneError naming the path (and ``scenes_dir``) when no such file exists."""
+    path = resolve_mesh_path(sid, scenes_dir)
+    if not path.is_file():
+        looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
+        raise SceneError(f"{path}: no such scene file{looked}")
+    return path
+
+
 def check_scene_files(scene_ids: Iterable[str], scenes_dir: str | Path | None, source: str) -> None:
     """SceneError naming ``source`` and the first scene id whose mesh file does not exist (procedural ids are
     generated, not read): the cheap check a run makes before its first episode, so that a missing scene in the
     middle of an episodes file does not fail the run after hours of earlier episodes."""
     for sid in dict.fromkeys(scene_ids):
         if parse_scene_id(sid) is None:
-            path = resolve_mesh_path(sid, scenes_dir)
-            if not path.is_file():
-                looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
-                raise SceneError(f"{source}: scene {sid!r}: {path}: no such scene file{looked}")
+            try:
+                existing_mesh_path(sid, scenes_dir)
+            except SceneError as err:
+                raise SceneError(f"{source}: scene {sid!r}: {err}") from err
 
 
 def load_scene(
@@ -72,10 +81,7 @@ def load_scene(
             house = generate_house(seed, config.houses, family)
             grid = build_navgrid(house.mesh, config.agent, config.navgrid, floor_y=0.0, source=sid)
             return Scene(scene_id=sid, mesh=house.mesh, navgrid=grid, house=house)
-        path = resolve_mesh_path(sid, scenes_dir)
-        if not path.exists():
-            looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
-            raise SceneError(f"{path}: no such scene file{looked}")
+        path = existing_mesh_path(sid, scenes_dir)
         mesh = load_mesh(path, z_up=z_up)
         grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=str(path))
         return Scene(scene_id=sid, mesh=mesh, navgrid=grid)

@@ -356,7 +356,8 @@ def train(
     afresh and overwrites the directory's checkpoints and ``log.jsonl``. ``max_steps`` stops after that many
     optimizer steps in total (counting those before a resume), writing ``last.pt`` first: an interruption a
     later call resumes exactly (when the step is an epoch's last batch, of data of known length, that epoch is
-    validated first, as in the uninterrupted run). A run that stopped early or finished its epochs returns at once on resume.
+    validated first, as in the uninterrupted run). A run that stopped early or finished its epochs returns at once
+    on resume.
     ``init``: a VO checkpoint whose weights start a fresh run (fine-tuning, e.g. on another house family; its
     model config must equal ``config.vo``); recorded in the checkpoints with the house families it was trained on
     (``init_families``, for Table 2), ignored when resuming.
