@@ -59,7 +59,8 @@ class AgentConfig:
     """The LoCoBot body (HC-2021 AGENT_0)."""
 
     radius_m: float = 0.18
-    """Body radius; the navigation grid is eroded by it."""
+    """Body radius (HC-2021 AGENT_0.RADIUS). The navigable area keeps ``NavGridConfig.clearance_m`` (0.20 m, what
+    Habitat's rebuilt navmesh keeps for this radius) from obstacles."""
     height_m: float = 0.88
     """Body height; obstacles are geometry between max_climb_m and this height above the floor."""
 
@@ -130,6 +131,20 @@ class NavGridConfig:
     """Triangles steeper than this are not floor."""
     island_radius_min_m: float = 1.5
     """Episodes use islands at least this large (HL pointnav_generator ISLAND_RADIUS_LIMIT)."""
+    clearance_m: float = 0.20
+    """Distance the agent's centre keeps from every obstacle surface in the body's height band, exactly (not
+    counted in cells): Habitat's rebuilt navmesh erodes ceil(0.18 / 0.05) = 4 cells = 0.20 m for the 0.18 m
+    LoCoBot (HABITAT_FACTS section 1)."""
+    corner_step_deg: float = 15.0
+    """Geodesics: each circular corner of the free space (radius ``clearance_m`` around a convex obstacle corner)
+    is replaced by a circumscribed polygon with steps of at most this angle; a path around a corner is then longer
+    than the exact arc by at most tan(s/2)/(s/2) - 1 of the arc's length (0.6 % at 15 deg: 2 mm per 90 deg turn)."""
+
+    def __post_init__(self) -> None:
+        if not self.cell_m > 0 or not self.clearance_m > 0:
+            raise ValueError(f"navgrid cell_m={self.cell_m} and clearance_m={self.clearance_m} must be > 0")
+        if not 0 < self.corner_step_deg <= 45:
+            raise ValueError(f"navgrid corner_step_deg={self.corner_step_deg} outside (0, 45]")
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from mapless.task.metrics import wilson_ci95
 
 def _grid() -> NavGrid:
     free = np.ones((20, 40), bool)
-    return NavGrid(navigable=free, origin=(-1.0, 2.0), cell_m=0.1, floor_y=0.0, obstacles=~free, floor=free)
+    return NavGrid(origin=(-1.0, 2.0), cell_m=0.1, floor_y=0.0, floor=free, obstacles=~free, segments=np.zeros((0, 4)))
 
 
 def _episode(**overrides) -> dict:

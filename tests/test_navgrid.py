@@ -282,7 +282,8 @@ def test_closed_rooms_are_unreachable():
     assert grid.islands.max() == 2
     assert grid.geodesic_distance(a, b) == math.inf
     assert grid.geodesic_distance(b, a) == math.inf
-    assert np.isinf(grid.distance_field(a)[grid.islands == ib]).all()
+    field, rng = grid.distance_field(a), np.random.default_rng(13)
+    assert all(grid.distance_at(field, grid.sample_navigable(rng, ib)) == math.inf for _ in range(20))
     assert grid.geodesic_distance(a, a + np.array([1.0, 0, 0])) == pytest.approx(1.0, rel=0.01)
     # A point in the wall between them is off the grid's navigable area.
     assert grid.geodesic_distance(np.array([4.0, 0, 1.5]), b) == math.inf
@@ -309,8 +310,7 @@ def test_try_step_free_move_returns_end(room):
 
 
 def test_try_step_into_wall_stops_at_boundary_without_sliding(room):
-    rows, cols = np.nonzero(room.navigable)
-    x_boundary = room.origin[0] + cols.min() * H  # left edge of the navigable area (a straight line in z)
+    x_boundary = OFF + EROSION_M  # left edge of the navigable area: exactly the clearance from the wall at x = OFF
     rng = np.random.default_rng(5)
     for _ in range(40):
         start = np.array([x_boundary + rng.uniform(0.02, 0.08), 0.0, rng.uniform(1.0, 3.0)])

@@ -1,19 +1,25 @@
-"""Navigation geometry: a 2-D occupancy grid sliced from a scene mesh, geodesic distance, sampling and stepping.
+"""Navigation geometry: the navigable area sliced from a scene mesh, geodesic distance, sampling and stepping.
 
-This replaces Habitat's Recast navmesh (HABITAT_FACTS section 1): a cell of ``cell_m`` is walkable when a floor
-triangle (slope below ``max_slope_deg``) lies within ``max_climb_m`` of the floor height under its centre and no
-geometry occupies the body's height band (``max_climb_m``, ``height_m``] above the floor there. The walkable mask
-is eroded so that the agent's centre keeps ``radius_m`` from every obstacle surface (a cell centre is kept when
-its distance to the nearest blocked cell centre is at least the radius; walls are marked conservatively (every
-cell whose centre is within half a cell of a surface), so the navigable area ends 0.20 m from a wall at the
-defaults, as with the 4-cell, 0.20 m erosion of Habitat's rebuilt navmesh). Connected components (4-connected) are islands.
+This replaces Habitat's Recast navmesh (HABITAT_FACTS section 1). Obstacles are the scene's triangles in the
+body's height band (``max_climb_m``, ``height_m``] above the floor, projected to x-z: their edges become 2-D
+*segments* (a vertical wall face projects to one segment). A point is navigable when it lies in a cell of
+``cell_m`` with walkable floor (a triangle flatter than ``max_slope_deg`` within ``max_climb_m`` of the floor
+height under the cell centre) that no obstacle covers, and its exact distance to every segment is at least
+``clearance_m`` (0.20 m by default: the 4-cell, 0.20 m erosion of Habitat's rebuilt navmesh for the 0.18 m body).
+The clearance from an obstacle surface is therefore exact at any wall angle and grid alignment. Floor edges with
+no wall next to them (a ledge, a hole in a scan) enter as the cell edges between floor and non-floor cells, so
+there the clearance is exact from the 5 cm floor raster (within half a cell of the true edge); in procedural
+houses every floor edge is a wall.
 
-Grid layout: ``navigable[row, col]``; row follows +z, col follows +x; cell (r, c) spans
-[x0 + c*h, x0 + (c+1)*h) x [z0 + r*h, z0 + (r+1)*h) with ``origin = (x0, z0)``.
+Grid layout: ``navigable[row, col]`` (the cell centre is navigable); row follows +z, col follows +x; cell (r, c)
+spans [x0 + c*h, x0 + (c+1)*h) x [z0 + r*h, z0 + (r+1)*h) with ``origin = (x0, z0)``. Cells are classified
+once: *clear* (every point navigable), *blocked* (none) or *boundary* (tested exactly against the segments
+near it, kept per 1 m tile). Islands are the 4-connected components of the navigable cell centres.
 
-Geodesic distance to a goal is computed by second-order fast marching (scikit-fmm) over the navigable cells of
-the goal's island, and cached per goal. ``try_step`` is Habitat's ``try_step_no_sliding``: the agent moves along
-the straight segment and stops where it first leaves the navigable area, with no motion along the wall.
+``try_step`` is Habitat's ``try_step_no_sliding``: the agent moves along the straight segment and stops where it
+first comes within the clearance of a segment (its exact entry into that capsule, pulled back 1e-4 m), with no
+motion along the wall. Geodesic distance is near-exact (``mapless.scenes.geodesic``): a visibility graph over
+the corners of the navigable area, Dijkstra per goal (cached), exact straight lines from the query point.
 """
 
 from __future__ import annotations
@@ -23,12 +29,20 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
-import skfmm
 from scipy import ndimage
 
 from mapless.config import AgentConfig, NavGridConfig
 from mapless.errors import MaplessError
+from mapless.scenes import geodesic
 from mapless.scenes.mesh import SceneMesh
+from mapless.scenes.planar import capsule_hits, min_segment_distance, segment_distances
+
+BLOCKED, CLEAR, BOUNDARY = 0, 1, 2
+TILE_CELLS = 20
+"""Side of the tiles that list nearby segments, in cells (1 m at 0.05 m cells)."""
+TOLERANCE_M = 1e-9
+"""A point is navigable at distance >= clearance - TOLERANCE_M; motion stops at clearance - 2 TOLERANCE_M, so a
+point pulled back from a stop is navigable again."""
 
 
 class NavGridError(MaplessError):
@@ -37,29 +51,36 @@ class NavGridError(MaplessError):
 
 @dataclass
 class NavGrid:
-    """Eroded navigable cells of one floor level, with islands and geodesic queries."""
+    """The navigable area of one floor level: cells, obstacle segments, islands and geodesic queries."""
 
-    navigable: np.ndarray
-    """(rows, cols) bool: the agent's centre may be in this cell."""
     origin: tuple[float, float]
     """World (x, z) of the corner of cell (0, 0)."""
     cell_m: float
     """Cell side, metres."""
     floor_y: float
     """World height of this floor level."""
-    obstacles: np.ndarray
-    """(rows, cols) bool: cells blocked by geometry in the body's height band (before erosion), for drawing."""
     floor: np.ndarray
-    """(rows, cols) bool: cells with walkable floor (before erosion), for drawing."""
-    fmm_upsample: int = 2
-    """Fast marching runs on a grid this many times finer than the cells (each cell split into u x u), which
-    halves its error around obstacle corners (2-4 cm per corner at u = 1)."""
+    """(rows, cols) bool: cells with walkable floor under their centre."""
+    obstacles: np.ndarray
+    """(rows, cols) bool: cells within half a cell of geometry in the body's height band, for drawing and for
+    the inside of large obstacles (a table top) that no segment's clearance covers."""
+    segments: np.ndarray
+    """(K, 4) float64 x-z obstacle segments (ax, az, bx, bz), metres: band triangles' edges and bare floor edges."""
+    clearance_m: float = 0.20
+    """Distance the agent's centre keeps from every segment, metres."""
+    corner_step_deg: float = 15.0
+    """Angular step of the corner polygons of the geodesic graph (``NavGridConfig.corner_step_deg``)."""
+    navigable: np.ndarray = field(init=False)
+    """(rows, cols) bool: the cell centre is navigable."""
     islands: np.ndarray = field(init=False)
-    """(rows, cols) int32 island label, 0 where not navigable."""
+    """(rows, cols) int32 island label of each navigable cell centre, 0 elsewhere."""
     island_radius: np.ndarray = field(init=False)
     """(n_islands + 1,) float64: per label, the largest distance from the island's centroid to its cells."""
 
     def __post_init__(self) -> None:
+        self.segments = np.asarray(self.segments, np.float64).reshape(-1, 4)
+        self._tile_ptr, self._tile_idx = self._tile_segments()
+        self._cell_class, self.navigable = self._classify_cells()
         self.islands, n = ndimage.label(self.navigable)
         self.islands = self.islands.astype(np.int32)
         self.island_radius = np.zeros(n + 1)
@@ -72,13 +93,90 @@ class NavGrid:
             mc = np.bincount(labels, weights=cols, minlength=n + 1) / count
             dist = np.hypot(rows - mr[labels], cols - mc[labels]) * self.cell_m
             np.maximum.at(self.island_radius, labels, dist)
-        self._fields: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
+        self._fields: OrderedDict[tuple[int, int, int], geodesic.GoalField] = OrderedDict()
         self._nearest: np.ndarray | None = None
+        self._graph: geodesic.CornerGraph | None = None
+
+    # ------------------------------------------------------------------------------------------- segments
+    def _tile_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """CSR (ptr, idx) over flattened tiles of the segments that come within clearance + one cell of the tile
+        (by bounding box, so a superset): every segment that matters for a point, or a cell, in the tile."""
+        rows, cols = self.floor.shape
+        t = TILE_CELLS * self.cell_m
+        n_tr, n_tc = -(-rows // TILE_CELLS), -(-cols // TILE_CELLS)
+        reach = self.clearance_m + self.cell_m
+        s = self.segments
+        lo = (np.minimum(s[:, 0:2], s[:, 2:4]) - reach - self.origin) / t
+        hi = (np.maximum(s[:, 0:2], s[:, 2:4]) + reach - self.origin) / t
+        c0, r0 = np.clip(np.floor(lo), 0, [n_tc - 1, n_tr - 1]).astype(np.int64).T
+        c1, r1 = np.clip(np.floor(hi), 0, [n_tc - 1, n_tr - 1]).astype(np.int64).T
+        span_c, span_r = c1 - c0 + 1, r1 - r0 + 1
+        per = np.where((hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < n_tc) & (lo[:, 1] < n_tr), span_c * span_r, 0)
+        seg = np.repeat(np.arange(len(s)), per)
+        k = np.arange(len(seg)) - np.repeat(np.cumsum(per) - per, per)
+        tile = (r0[seg] + k // span_c[seg]) * n_tc + c0[seg] + k % span_c[seg]
+        order = np.argsort(tile, kind="stable")
+        ptr = np.zeros(n_tr * n_tc + 1, np.int64)
+        np.cumsum(np.bincount(tile, minlength=n_tr * n_tc), out=ptr[1:])
+        return ptr, seg[order].astype(np.int64)
+
+    def _segments_near(self, x0: float, z0: float, x1: float, z1: float) -> np.ndarray:
+        """(k, 4) the segments that may come within the clearance of the x-z box [x0, x1] x [z0, z1]."""
+        t = TILE_CELLS * self.cell_m
+        n_tr = -(-self.floor.shape[0] // TILE_CELLS)
+        n_tc = -(-self.floor.shape[1] // TILE_CELLS)
+        tc0 = min(max(math.floor((x0 - self.origin[0]) / t), 0), n_tc - 1)
+        tc1 = min(max(math.floor((x1 - self.origin[0]) / t), 0), n_tc - 1)
+        tr0 = min(max(math.floor((z0 - self.origin[1]) / t), 0), n_tr - 1)
+        tr1 = min(max(math.floor((z1 - self.origin[1]) / t), 0), n_tr - 1)
+        ptr = self._tile_ptr
+        if tc0 == tc1 and tr0 == tr1:
+            k = tr0 * n_tc + tc0
+            return self.segments[self._tile_idx[ptr[k] : ptr[k + 1]]]
+        parts = [self._tile_idx[ptr[r * n_tc + tc0] : ptr[r * n_tc + tc1 + 1]] for r in range(tr0, tr1 + 1)]
+        return self.segments[np.unique(np.concatenate(parts))]
+
+    def _classify_cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """((rows, cols) int8 class, (rows, cols) bool navigable centre) from the exact distance of each cell
+        centre to the segments of its tile (exact up to clearance + one cell, which is all the classes need)."""
+        rows, cols = self.floor.shape
+        h, r = self.cell_m, self.clearance_m
+        usable = self.floor & ~self.obstacles
+        dist = np.full(self.floor.shape, np.inf)
+        n_tc = -(-cols // TILE_CELLS)
+        for tr in range(0, rows, TILE_CELLS):
+            for tc in range(0, cols, TILE_CELLS):
+                k = (tr // TILE_CELLS) * n_tc + tc // TILE_CELLS
+                idx = self._tile_idx[self._tile_ptr[k] : self._tile_ptr[k + 1]]
+                rr, cc = np.nonzero(usable[tr : tr + TILE_CELLS, tc : tc + TILE_CELLS])
+                if len(idx) == 0 or len(rr) == 0:
+                    continue
+                rr, cc = rr + tr, cc + tc
+                centres = np.stack([self.origin[0] + (cc + 0.5) * h, self.origin[1] + (rr + 0.5) * h], axis=1)
+                dist[rr, cc] = min_segment_distance(centres, self.segments[idx])
+        half_diagonal = h * math.sqrt(0.5)
+        cls = np.full(self.floor.shape, BOUNDARY, np.int8)
+        cls[dist - half_diagonal >= r] = CLEAR
+        cls[~usable | (dist + half_diagonal < r - TOLERANCE_M)] = BLOCKED
+        return cls, usable & (dist >= r - TOLERANCE_M)
+
+    def _clear(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether each x-z point (n, 2) is navigable (vectorized ``is_navigable``)."""
+        col = np.floor((points[:, 0] - self.origin[0]) / self.cell_m).astype(np.int64)
+        row = np.floor((points[:, 1] - self.origin[1]) / self.cell_m).astype(np.int64)
+        rows, cols = self.floor.shape
+        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+        cls = np.where(inside, self._cell_class[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)], BLOCKED)
+        out = cls == CLEAR
+        check = np.nonzero(cls == BOUNDARY)[0]
+        if len(check):
+            out[check] = min_segment_distance(points[check], self.segments) >= self.clearance_m - TOLERANCE_M
+        return out
 
     # ----------------------------------------------------------------------------------------------- cells
     @property
     def shape(self) -> tuple[int, int]:
-        return self.navigable.shape
+        return self.floor.shape
 
     def cell_of(self, point: np.ndarray) -> tuple[int, int]:
         """(row, col) of the cell containing a world point (x, y, z); may lie outside the grid."""
@@ -93,17 +191,39 @@ class NavGrid:
         )
 
     def _inside(self, row: int, col: int) -> bool:
-        return 0 <= row < self.navigable.shape[0] and 0 <= col < self.navigable.shape[1]
+        return 0 <= row < self.floor.shape[0] and 0 <= col < self.floor.shape[1]
 
     def is_navigable(self, point: np.ndarray) -> bool:
-        """Whether a world point lies in a navigable cell."""
+        """Whether a world point is navigable: on usable floor and at least ``clearance_m`` (exactly) from every
+        obstacle segment."""
         row, col = self.cell_of(point)
-        return self._inside(row, col) and bool(self.navigable[row, col])
+        if not self._inside(row, col):
+            return False
+        cls = self._cell_class[row, col]
+        if cls != BOUNDARY:
+            return bool(cls == CLEAR)
+        x, z = float(point[0]), float(point[2])
+        near = self._segments_near(x, z, x, z)
+        return bool(segment_distances(np.array([[x, z]]), near).min(initial=np.inf) >= self.clearance_m - TOLERANCE_M)
 
     def island_of(self, point: np.ndarray) -> int:
-        """Island label of a world point, 0 if not navigable."""
+        """Island label of a world point: its cell's, or for a navigable point in a cell whose centre is not,
+        that of the nearest navigable centre among the 3 x 3 cells around it; 0 if not navigable."""
         row, col = self.cell_of(point)
-        return int(self.islands[row, col]) if self._inside(row, col) else 0
+        if not self._inside(row, col):
+            return 0
+        label = int(self.islands[row, col])
+        if label or not self.is_navigable(point):
+            return label
+        best, best_d = 0, math.inf
+        for r in range(max(row - 1, 0), min(row + 2, self.shape[0])):
+            for c in range(max(col - 1, 0), min(col + 2, self.shape[1])):
+                if self.islands[r, c]:
+                    p = self.cell_center(r, c)
+                    d = math.hypot(p[0] - float(point[0]), p[2] - float(point[2]))
+                    if d < best_d:
+                        best, best_d = int(self.islands[r, c]), d
+        return best
 
     def snap(self, point: np.ndarray, max_distance_m: float = 2.0) -> np.ndarray | None:
         """Nearest navigable point (the point itself if navigable, else the nearest navigable cell centre)
@@ -124,146 +244,120 @@ class NavGrid:
         return snapped
 
     def sample_navigable(self, rng: np.random.Generator, island: int | None = None) -> np.ndarray:
-        """A uniformly random navigable point (uniform within a uniformly chosen cell) of ``island`` (or any)."""
+        """A uniformly random navigable point of ``island`` (or any): a uniformly chosen cell with a navigable
+        centre, a uniform point in it, drawn again (cell and point) until the point is navigable."""
         mask = self.navigable if island is None else self.islands == island
         rows, cols = np.nonzero(mask)
         if len(rows) == 0:
             raise NavGridError("no navigable cell to sample from")
-        i = int(rng.integers(len(rows)))
-        u, v = rng.random(2)
-        return np.array(
-            [self.origin[0] + (cols[i] + u) * self.cell_m, self.floor_y, self.origin[1] + (rows[i] + v) * self.cell_m]
-        )
-
-    # -------------------------------------------------------------------------------------------- geodesics
-    def distance_field(self, goal: np.ndarray) -> np.ndarray:
-        """(rows, cols) float64 geodesic distance from every cell centre to ``goal`` (inf off its island)."""
-        key = (round(float(goal[0]) * 1e4), round(float(goal[1]) * 1e4), round(float(goal[2]) * 1e4))
-        cached = self._fields.get(key)
-        if cached is not None:
-            self._fields.move_to_end(key)
-            return cached
-        field_ = self._compute_field(goal)
-        self._fields[key] = field_
-        if len(self._fields) > 16:
-            self._fields.popitem(last=False)
-        return field_
-
-    def _compute_field(self, goal: np.ndarray) -> np.ndarray:
-        out = np.full(self.navigable.shape, np.inf)
-        island = self.island_of(goal)
-        if island == 0:
-            return out
-        mask = self.islands == island
-        rows, cols = np.nonzero(mask)
-        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-        u = self.fmm_upsample
-        sub = np.kron(mask[r0:r1, c0:c1], np.ones((u, u), dtype=bool))
-        h = self.cell_m / u
-        xs = self.origin[0] + c0 * self.cell_m + (np.arange(sub.shape[1]) + 0.5) * h
-        zs = self.origin[1] + r0 * self.cell_m + (np.arange(sub.shape[0]) + 0.5) * h
-        dist = np.hypot(xs[None, :] - float(goal[0]), zs[:, None] - float(goal[2]))
-        # Zero level set: a circle of 3 cells around the goal (exact Euclidean values inside it). A larger seed
-        # than one cell keeps second-order FMM within 1 % of the Euclidean distance in open space.
-        seed_r = max(3 * self.cell_m, float(dist[sub].min()) + 1e-6)
-        phi = np.ma.MaskedArray(dist - seed_r, mask=~sub)
-        d = skfmm.distance(phi, dx=h, order=2)
-        values = np.where(sub, np.ma.filled(d, np.inf) + seed_r, np.inf)
-        inside = sub & (dist <= seed_r)
-        values[inside] = dist[inside]
-        # Back to cell centres: the mean of each cell's u x u sub-cells (symmetric about the centre).
-        coarse = values.reshape(r1 - r0, u, c1 - c0, u).mean(axis=(1, 3))
-        out[r0:r1, c0:c1] = np.where(mask[r0:r1, c0:c1], coarse, np.inf)
-        return out
-
-    def geodesic_distance(self, start: np.ndarray, goal: np.ndarray) -> float:
-        """Geodesic distance between two world points, inf when not on one island."""
-        if self.island_of(start) == 0 or self.island_of(start) != self.island_of(goal):
-            return math.inf
-        return self.distance_to(self.distance_field(goal), start, goal)
-
-    def distance_to(
-        self, field_: np.ndarray, point: np.ndarray, goal: np.ndarray, exact_within_m: float = 2.0
-    ) -> float:
-        """Geodesic distance from ``point`` to ``goal`` given the goal's distance field: the straight distance when
-        the goal is within ``exact_within_m`` and in a straight navigable line (the shortest path is then that
-        segment, as Habitat's string-pulled path is), else the field read at ``point``. Near the goal this
-        removes the fast-marching error (about 1 cm), which matters for the 0.36 m success threshold."""
-        value = self.distance_at(field_, point)
-        if value <= exact_within_m and self.line_of_sight(point, goal):
-            return math.hypot(float(point[0]) - float(goal[0]), float(point[2]) - float(goal[2]))
-        return value
-
-    def distance_at(self, field_: np.ndarray, point: np.ndarray) -> float:
-        """A distance field read at a world point: bilinear between the four surrounding cell centres when all
-        are finite, else the smallest (centre value + straight distance) over the finite ones (3x3 block)."""
-        h = self.cell_m
-        fx = (float(point[0]) - self.origin[0]) / h - 0.5
-        fz = (float(point[2]) - self.origin[1]) / h - 0.5
-        c0, r0 = math.floor(fx), math.floor(fz)
-        rows, cols = field_.shape
-        if 0 <= r0 and r0 + 1 < rows and 0 <= c0 and c0 + 1 < cols:
-            a, b = field_[r0, c0], field_[r0, c0 + 1]
-            c, d = field_[r0 + 1, c0], field_[r0 + 1, c0 + 1]
-            if a < math.inf and b < math.inf and c < math.inf and d < math.inf:
-                tx, tz = fx - c0, fz - r0
-                return float((a * (1 - tx) + b * tx) * (1 - tz) + (c * (1 - tx) + d * tx) * tz)
-        best = math.inf
-        rc, cc = math.floor(fz + 0.5), math.floor(fx + 0.5)
-        for r in range(rc - 1, rc + 2):
-            for cl in range(cc - 1, cc + 2):
-                if 0 <= r < rows and 0 <= cl < cols and field_[r, cl] < math.inf:
-                    best = min(best, float(field_[r, cl]) + math.hypot((cl - fx) * h, (r - fz) * h))
-        return best
+        for _ in range(100):
+            i = int(rng.integers(len(rows)))
+            u, v = rng.random(2)
+            p = np.array([self.origin[0] + (cols[i] + u) * self.cell_m, self.floor_y,
+                          self.origin[1] + (rows[i] + v) * self.cell_m])
+            if self.is_navigable(p):
+                return p
+        return self.cell_center(int(rows[i]), int(cols[i]))
 
     # ------------------------------------------------------------------------------------------- stepping
     def try_step(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Habitat's try_step_no_sliding on the grid: ``end`` if the straight x-z segment stays navigable, else
-        the point where it first leaves the navigable cells (pulled back 1e-4 m toward ``start``). A start
+        """Habitat's try_step_no_sliding: ``end`` if the straight x-z segment stays navigable, else the point
+        where it first comes within the clearance of an obstacle (pulled back 1e-4 m toward ``start``). A start
         outside the navigable area returns ``start``. Heights are set to the floor."""
         sx, sz = float(start[0]), float(start[2])
         ex, ez = float(end[0]), float(end[2])
         if not self.is_navigable(start):
             return np.array([sx, self.floor_y, sz])
-        t = self._first_exit(sx, sz, ex, ez)
-        if t >= 1.0:
+        t = self._first_hit(sx, sz, ex, ez)
+        if t > 1.0:
             return np.array([ex, self.floor_y, ez])
         length = math.hypot(ex - sx, ez - sz)
         t = max(0.0, t - 1e-4 / length) if length > 0 else 0.0
         return np.array([sx + t * (ex - sx), self.floor_y, sz + t * (ez - sz)])
 
     def line_of_sight(self, start: np.ndarray, end: np.ndarray) -> bool:
-        """Whether the straight x-z segment between two navigable points stays in navigable cells."""
-        return self.is_navigable(start) and self._first_exit(
+        """Whether the straight x-z segment from a navigable ``start`` to ``end`` stays navigable."""
+        return self.is_navigable(start) and self._first_hit(
             float(start[0]), float(start[2]), float(end[0]), float(end[2])
         ) > 1.0
 
-    def _first_exit(self, sx: float, sz: float, ex: float, ez: float) -> float:
-        """Segment parameter t in [0, 1] where the segment first enters a non-navigable cell (>= 1: never).
-        Amanatides-Woo traversal of the cells the segment crosses."""
+    def _first_hit(self, sx: float, sz: float, ex: float, ez: float) -> float:
+        """Segment parameter t >= 0 where the segment from a navigable start first comes within the clearance
+        (less 2 TOLERANCE_M) of an obstacle segment, inf if never. Every blocked cell lies within the clearance of
+        some segment, so from a navigable start this is also where the segment leaves the navigable area. A
+        segment whose cells are all clear returns inf without a test."""
         h = self.cell_m
-        gx, gz = (sx - self.origin[0]) / h, (sz - self.origin[1]) / h
-        dx, dz = (ex - sx) / h, (ez - sz) / h
-        col, row = math.floor(gx), math.floor(gz)
-        end_col, end_row = math.floor(gx + dx), math.floor(gz + dz)
-        step_c = 1 if dx > 0 else -1
-        step_r = 1 if dz > 0 else -1
-        t_max_c = ((col + (dx > 0)) - gx) / dx if dx != 0 else math.inf
-        t_max_r = ((row + (dz > 0)) - gz) / dz if dz != 0 else math.inf
-        t_delta_c = abs(1.0 / dx) if dx != 0 else math.inf
-        t_delta_r = abs(1.0 / dz) if dz != 0 else math.inf
-        nav = self.navigable
-        rows, cols = nav.shape
-        while (row, col) != (end_row, end_col):
-            if t_max_c < t_max_r:
-                t, col, t_max_c = t_max_c, col + step_c, t_max_c + t_delta_c
-            else:
-                t, row, t_max_r = t_max_r, row + step_r, t_max_r + t_delta_r
-            if t > 1.0:
-                break
-            if not (0 <= row < rows and 0 <= col < cols) or not nav[row, col]:
-                return t
-        return math.inf
+        c0, c1 = sorted((math.floor((sx - self.origin[0]) / h), math.floor((ex - self.origin[0]) / h)))
+        r0, r1 = sorted((math.floor((sz - self.origin[1]) / h), math.floor((ez - self.origin[1]) / h)))
+        if self._inside(r0, c0) and self._inside(r1, c1) and (self._cell_class[r0 : r1 + 1, c0 : c1 + 1] == CLEAR).all():
+            return math.inf
+        near = self._segments_near(min(sx, ex), min(sz, ez), max(sx, ex), max(sz, ez))
+        return float(capsule_hits(np.array([[sx, sz]]), np.array([[ex - sx, ez - sz]]), near,
+                                  self.clearance_m - 2 * TOLERANCE_M)[0])
+
+    # -------------------------------------------------------------------------------------------- geodesics
+    def _lattice(self) -> geodesic.Lattice:
+        return geodesic.Lattice(origin=self.origin, cell_m=self.cell_m, usable=self._cell_class != BLOCKED)
+
+    def corner_graph(self) -> geodesic.CornerGraph:
+        """The visibility graph over the navigable area's corners (built on first use, then kept)."""
+        if self._graph is None:
+            self._graph = geodesic.build_corner_graph(self.segments, self.clearance_m,
+                                                      math.radians(self.corner_step_deg), self._lattice(), self._clear)
+        return self._graph
+
+    def distance_field(self, goal: np.ndarray) -> geodesic.GoalField:
+        """Geodesic distances to ``goal`` (per corner node, and which cells see it), cached per goal (16 kept)."""
+        key = (round(float(goal[0]) * 1e4), round(float(goal[1]) * 1e4), round(float(goal[2]) * 1e4))
+        cached = self._fields.get(key)
+        if cached is not None:
+            self._fields.move_to_end(key)
+            return cached
+        field_ = geodesic.goal_field(self.corner_graph(), goal, self.segments, self.clearance_m, self._lattice())
+        self._fields[key] = field_
+        if len(self._fields) > 16:
+            self._fields.popitem(last=False)
+        return field_
+
+    def geodesic_distance(self, start: np.ndarray, goal: np.ndarray) -> float:
+        """Geodesic distance between two world points, inf when not on one island."""
+        if self.island_of(start) == 0 or self.island_of(start) != self.island_of(goal):
+            return math.inf
+        return self.distance_at(self.distance_field(goal), start)
+
+    def distance_at(self, field_: geodesic.GoalField, point: np.ndarray) -> float:
+        """Geodesic distance from a world point to the goal of ``field_``, metres: exact straight distance where
+        the point's cell sees the goal, else the best corner node's distance plus the straight line to it; inf
+        outside the grid or when unreachable."""
+        return self._first_vertex(field_, point)[0]
+
+    def shortest_path(self, field_: geodesic.GoalField, point: np.ndarray) -> np.ndarray:
+        """(k, 3) world vertices of the shortest path from ``point`` to the goal of ``field_`` (the point itself
+        excluded, the goal last); empty when unreachable."""
+        d, v = self._first_vertex(field_, point)
+        if not math.isfinite(d):
+            return np.zeros((0, 3))
+        graph = self.corner_graph()
+        xz = []
+        while v >= 0:
+            xz.append(graph.nodes[v])
+            v = int(field_.node_next[v])
+        xz.append(field_.goal[[0, 2]])
+        xz = np.array(xz)
+        return np.stack([xz[:, 0], np.full(len(xz), self.floor_y), xz[:, 1]], axis=1)
+
+    def _first_vertex(self, field_: geodesic.GoalField, point: np.ndarray) -> tuple[float, int]:
+        """(distance, first path vertex: -1 goal, else node) from the point's cell, or by exact visibility
+        tests where its cell is served by no node that reaches the goal; (inf, -2) when unreachable."""
+        row, col = self.cell_of(point)
+        if not self._inside(row, col):
+            return math.inf, -2
+        p = np.array([float(point[0]), float(point[2])])
+        graph = self.corner_graph()
+        found = geodesic.first_vertex(graph, field_, p, row * self.shape[1] + col)
+        if found[1] != -2:
+            return found
+        return geodesic.exact_first_vertex(graph, field_, p, self.segments, self.clearance_m)
 
 
 # ----------------------------------------------------------------------------------------------- building
@@ -309,16 +403,43 @@ def build_navgrid(
     lo, hi = floor_y + climb, floor_y + agent.height_m
     ylo, yhi = tris[:, :, 1].min(axis=1), tris[:, :, 1].max(axis=1)
     in_band = (yhi > lo) & (ylo < hi) & (area > 0)
-    band = _split_to_band(tris[in_band], ny[in_band], lo, hi)
-    obstacles = rasterize_triangles(band[:, :, [0, 2]], origin, h, shape, margin=0.5 * h)
+    band = _split_to_band(tris[in_band], ny[in_band], lo, hi)[:, :, [0, 2]]
+    obstacles = rasterize_triangles(band, origin, h, shape, margin=0.5 * h)
+    walls = _obstacle_segments(band)
+    segments = np.concatenate([walls, _floor_edge_segments(floor, origin, h, walls)])
+    grid = NavGrid(origin=origin, cell_m=h, floor_y=float(floor_y), floor=floor, obstacles=obstacles,
+                   segments=segments, clearance_m=cfg.clearance_m, corner_step_deg=cfg.corner_step_deg)
+    if not grid.navigable.any():
+        raise NavGridError(f"{source}: no floor area wide enough to keep {cfg.clearance_m} m from every obstacle")
+    return grid
 
-    free = floor & ~obstacles
-    clearance = ndimage.distance_transform_edt(free) * h
-    navigable = clearance >= agent.radius_m
-    if not navigable.any():
-        raise NavGridError(f"{source}: no floor area wide enough for an agent of radius {agent.radius_m} m")
-    return NavGrid(navigable=navigable, origin=origin, cell_m=h, floor_y=float(floor_y), obstacles=obstacles,
-                   floor=floor)
+
+def _obstacle_segments(tri_xz: np.ndarray) -> np.ndarray:
+    """(K, 4) the distinct edges of x-z triangles (N, 3, 2), each once whatever its direction; zero-length edges
+    are dropped unless the whole triangle is a point (then it is kept as a zero-length segment)."""
+    edges = np.concatenate([tri_xz[:, [0, 1]], tri_xz[:, [1, 2]], tri_xz[:, [2, 0]]]).reshape(-1, 4)
+    length = np.hypot(edges[:, 2] - edges[:, 0], edges[:, 3] - edges[:, 1])
+    point = np.tile((np.ptp(tri_xz, axis=1) == 0).all(axis=1), 3)
+    edges = edges[(length > 0) | point]
+    swap = (edges[:, 0] > edges[:, 2]) | ((edges[:, 0] == edges[:, 2]) & (edges[:, 1] > edges[:, 3]))
+    edges[swap] = edges[swap][:, [2, 3, 0, 1]]
+    _, first = np.unique(np.round(edges * 1e6).astype(np.int64), axis=0, return_index=True)
+    return edges[np.sort(first)]
+
+
+def _floor_edge_segments(floor: np.ndarray, origin: tuple[float, float], h: float, walls: np.ndarray) -> np.ndarray:
+    """(F, 4) the cell edges between floor and non-floor cells that are more than one cell from every wall
+    segment: a floor edge with nothing standing on it (a ledge, a hole) bounds the navigable area too, while one
+    along a wall (the usual case) is left to the wall's exact segment."""
+    rows, cols = floor.shape
+    x0, z0 = origin
+    r, c = np.nonzero(floor[:, :-1] != floor[:, 1:])  # between (r, c) and (r, c + 1): the line x = x0 + (c + 1) h
+    vertical = np.stack([x0 + (c + 1) * h, z0 + r * h, x0 + (c + 1) * h, z0 + (r + 1) * h], axis=1)
+    r, c = np.nonzero(floor[:-1, :] != floor[1:, :])  # between (r, c) and (r + 1, c): the line z = z0 + (r + 1) h
+    horizontal = np.stack([x0 + c * h, z0 + (r + 1) * h, x0 + (c + 1) * h, z0 + (r + 1) * h], axis=1)
+    edges = np.concatenate([vertical, horizontal]).astype(np.float64)
+    mid = (edges[:, 0:2] + edges[:, 2:4]) / 2
+    return edges[min_segment_distance(mid, walls) > h]
 
 
 def _dominant_floor_height(heights: np.ndarray, areas: np.ndarray) -> float:

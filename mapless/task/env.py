@@ -45,6 +45,7 @@ from gymnasium import spaces
 from mapless.config import Config
 from mapless.geometry import compose, make_pose, polar_goal, relative
 from mapless.scenes.catalog import Scene, SceneCache, SceneError, check_scene_files
+from mapless.scenes.geodesic import GoalField
 from mapless.actions import STOP
 from mapless.sim.actuation_noise import sample_egomotion
 from mapless.sim.renderer import Renderer
@@ -121,14 +122,14 @@ class PointNavEnv(gym.Env):
         return self._goal
 
     @property
-    def distance_field(self) -> np.ndarray:
-        """Geodesic distance field to the current goal over ``self.scene.navgrid`` (ground truth)."""
+    def distance_field(self) -> GoalField:
+        """Geodesic distances to the current goal over ``self.scene.navgrid`` (ground truth)."""
         return self._field
 
     def distance_to_goal(self, position: np.ndarray | None = None) -> float:
         """Geodesic distance from ``position`` (default: the agent) to the episode goal."""
         p = self.pose[:3] if position is None else position
-        return self.scene.navgrid.distance_to(self._field, p, self._goal)
+        return self.scene.navgrid.distance_at(self._field, p)
 
     # ------------------------------------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

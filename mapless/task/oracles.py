@@ -3,8 +3,8 @@
 Both read the true pose and the geodesic distance field of the environment (privileged information no learned
 agent gets) and follow the ``habitat.Agent`` shape: ``reset()`` then ``act(observations) -> action``.
 
-* ``ShortestPathFollower`` (like habitat-lab's ``ShortestPathFollower``): turn toward the next waypoint of the
-  geodesic path until within half a turn of it, then move forward; STOP inside the stop radius. Without sliding
+* ``ShortestPathFollower`` (like habitat-lab's ``ShortestPathFollower``): turn toward the next visible vertex of
+  the shortest path until within half a turn of it, then move forward; STOP inside the stop radius. Without sliding
   a noisy step can pin it against a corner it aims past, so after a collision it takes one step of the planner's
   primitive choice instead.
 * ``HeuristicPlanner`` (Partsey et al., section 2.2): evaluate the primitives "turn left/right N times, then move
@@ -25,33 +25,21 @@ from mapless.sim.actuation_noise import noiseless_egomotion
 from mapless.task.env import PointNavEnv
 
 
-def next_waypoint(env: PointNavEnv, lookahead_m: float) -> np.ndarray:
-    """The farthest point, up to ``lookahead_m`` along the steepest descent of the goal's distance field from the
-    agent, that the agent sees in a straight navigable line (string pulling on the grid path)."""
-    grid, field = env.scene.navgrid, env.distance_field
+def next_waypoint(env: PointNavEnv, min_distance_m: float = 0.05) -> np.ndarray:
+    """The farthest vertex of the shortest path from the agent to the goal that the agent sees in a straight
+    navigable line (string pulling: the path's first vertex, then further ones around a corner while visible);
+    a vertex nearer than ``min_distance_m`` (a corner node the agent stands on) gives way to the next one."""
+    grid = env.scene.navgrid
     pos = env.pose[:3]
-    goal = env.goal_position
-    if grid.distance_at(field, pos) <= lookahead_m and grid.line_of_sight(pos, goal):
-        return goal
-    row, col = grid.cell_of(pos)
-    rows, cols = field.shape
-    best = pos
-    travelled = 0.0
-    for _ in range(int(lookahead_m / grid.cell_m) * 2 + 2):
-        r0, r1, c0, c1 = max(row - 1, 0), min(row + 2, rows), max(col - 1, 0), min(col + 2, cols)
-        block = field[r0:r1, c0:c1]
-        k = int(np.argmin(block))
-        nr, nc = r0 + k // block.shape[1], c0 + k % block.shape[1]
-        if field[nr, nc] >= field[row, col]:
-            break
-        travelled += grid.cell_m * math.hypot(nr - row, nc - col)
-        row, col = nr, nc
-        p = grid.cell_center(row, col)
-        if grid.line_of_sight(pos, p):
-            best = p
-        if travelled >= lookahead_m:
-            break
-    return best
+    path = grid.shortest_path(env.distance_field, pos)
+    if len(path) == 0:
+        return env.goal_position
+    k = 0
+    while k + 1 < len(path) and grid.line_of_sight(pos, path[k + 1]):
+        k += 1
+    if k + 1 < len(path) and math.hypot(path[k][0] - pos[0], path[k][2] - pos[2]) < min_distance_m:
+        k += 1
+    return path[k]
 
 
 def _primitive_ends(env: PointNavEnv, pose: np.ndarray) -> list[tuple[int, np.ndarray | None]]:
@@ -80,13 +68,13 @@ def best_primitive(env: PointNavEnv) -> tuple[float, int]:
     """(geodesic distance after, first action) of the primitive whose end point is nearest the goal; ties go to
     fewer turns. When no single primitive gets closer (the agent is pinned against a corner the geodesic hugs),
     pairs of primitives are searched, and the first action of the best pair is returned."""
-    grid, field, goal = env.scene.navgrid, env.distance_field, env.goal_position
+    grid, field = env.scene.navgrid, env.distance_field
     here = env.distance_to_goal()
     ends = _primitive_ends(env, env.pose)
     best = (math.inf, 0)
     for k, end in ends:
         if end is not None:
-            value = grid.distance_to(field, end[:3], goal)
+            value = grid.distance_at(field, end[:3])
             if value < best[0] - 1e-9:
                 best = (value, k)
     if best[0] < here - 1e-3:
@@ -96,7 +84,7 @@ def best_primitive(env: PointNavEnv) -> tuple[float, int]:
             continue
         for _, end2 in _primitive_ends(env, end):
             if end2 is not None:
-                value = grid.distance_to(field, end2[:3], goal)
+                value = grid.distance_at(field, end2[:3])
                 if value < best[0] - 1e-9:
                     best = (value, k)
     return best[0], _first_action(best[1])
@@ -105,9 +93,8 @@ def best_primitive(env: PointNavEnv) -> tuple[float, int]:
 class ShortestPathFollower:
     """Greedy follower of the geodesic path on ground-truth pose."""
 
-    def __init__(self, env: PointNavEnv, lookahead_m: float = 0.5, stop_radius_m: float = 0.25) -> None:
+    def __init__(self, env: PointNavEnv, stop_radius_m: float = 0.25) -> None:
         self.env = env
-        self.lookahead_m = lookahead_m
         self.stop_radius_m = stop_radius_m
 
     def reset(self) -> None:
@@ -119,7 +106,7 @@ class ShortestPathFollower:
             return STOP
         if env.collided:
             return best_primitive(env)[1]
-        xz = to_agent_frame(env.pose, next_waypoint(env, self.lookahead_m))
+        xz = to_agent_frame(env.pose, next_waypoint(env))
         angle = math.atan2(-xz[0], -xz[1])
         half_turn = math.radians(env.config.motion.turn_deg) / 2
         if abs(angle) > half_turn:
