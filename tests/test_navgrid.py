@@ -326,7 +326,7 @@ def test_try_step_into_wall_stops_at_boundary_without_sliding(room):
     start = np.array([x_boundary + 0.1, 0.0, 2.1234])
     out = room.try_step(start, start - np.array([0.25, 0.0, 0.0]))
     assert out[2] == start[2]
-    assert out[0] == pytest.approx(x_boundary + 1e-4, abs=1e-9)
+    assert out[0] == pytest.approx(x_boundary + 1e-4, abs=5e-9)  # the stop is 2e-9 m inside the clearance
 
 
 def test_try_step_stops_at_first_wall_even_if_end_is_navigable(door_room):
@@ -530,3 +530,94 @@ def test_build_navgrid_errors_name_the_source():
     # a floor level with no floor near the requested height
     with pytest.raises(NavGridError, match="room.glb"):
         build_navgrid(with_textures(_room_parts(0, 0, 3, 3), NO_TEXTURES), AGENT, CFG, floor_y=1.5, source="room.glb")
+
+
+# ------------------------------------------------------------------------------------------------ exact clearance
+CLEARANCE_ANGLES_DEG = (0.0, 15.0, 30.0, 37.3, 45.0)
+CLEARANCE_OFFSETS = [(k * H / 20, (7 * k % 20) * H / 20) for k in range(20)]
+
+
+def _rotated_room(angle_deg, shift, side=3.0, t=WALL_T):
+    """A side x side room (floor up to the walls' inner faces, walls of thickness t outside it) rotated by
+    ``angle_deg`` about its centre (2.5, 2.5) and moved by ``shift``; returns (grid, wall frames) where each
+    frame is (a point on the wall's inner face, its inward unit normal, the unit direction along it), in x-z."""
+    lo, hi = 2.5 - side / 2, 2.5 + side / 2
+    parts = _room_parts(lo, lo, hi, hi, t)
+    a = math.radians(angle_deg)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    centre = np.array([2.5, 2.5])
+    for part in parts:
+        xz = part.vertices[:, [0, 2]].astype(np.float64) - centre
+        part.vertices[:, [0, 2]] = xz @ rot.T + centre + np.asarray(shift)
+    frames = []
+    for p, n in (((lo, 2.5), (1.0, 0.0)), ((hi, 2.5), (-1.0, 0.0)), ((2.5, lo), (0.0, 1.0)), ((2.5, hi), (0.0, -1.0))):
+        q = rot @ (np.array(p) - centre) + centre + np.asarray(shift)
+        nn = rot @ np.array(n)
+        frames.append((q, nn, np.array([-nn[1], nn[0]])))
+    return _grid(parts), frames
+
+
+def _boundary_distance(grid, q, n):
+    """Distance from the wall point q along the inward normal n at which the area becomes navigable (bisection
+    to 1e-9 m between 0.1 m, not navigable, and 0.4 m, navigable)."""
+    lo, hi = 0.1, 0.4
+    at = lambda d: np.array([q[0] + d * n[0], 0.0, q[1] + d * n[1]])  # noqa: E731
+    assert not grid.is_navigable(at(lo)) and grid.is_navigable(at(hi))
+    while hi - lo > 1e-9:
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if grid.is_navigable(at(mid)) else (mid, hi)
+    return hi
+
+
+def clearance_table():
+    """{angle: (min, max)} over the 20 offsets, 4 walls and 5 points along each wall of the distance from the
+    wall surface to the navigable boundary, metres (also printed in the issue's closing note)."""
+    out = {}
+    for angle in CLEARANCE_ANGLES_DEG:
+        ds = []
+        for shift in CLEARANCE_OFFSETS:
+            grid, frames = _rotated_room(angle, shift)
+            for q, n, u in frames:
+                for s in np.linspace(-0.9, 0.9, 5):
+                    ds.append(_boundary_distance(grid, q + s * u, n))
+        out[angle] = (min(ds), max(ds))
+    return out
+
+
+def test_clearance_is_exact_at_every_grid_offset_and_wall_angle():
+    """The navigable area ends 0.20 m from the wall surface (to 1 mm; the issue asks +-1 cm) for 20 offsets of
+    the room against the 5 cm grid and walls at 0, 15, 30, 37.3 and 45 deg (the cell-counting erosion this
+    replaces gave 0.1525-0.200 m)."""
+    for angle, (lo, hi) in clearance_table().items():
+        assert EROSION_M - 1e-3 <= lo <= hi <= EROSION_M + 1e-3, (angle, lo, hi)
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0, 45.0])
+def test_try_step_and_line_of_sight_stop_at_the_exact_clearance(angle):
+    grid, frames = _rotated_room(angle, CLEARANCE_OFFSETS[7])
+    for q, n, u in frames:
+        for s in (-0.6, 0.1, 0.7):
+            start, end = q + s * u + 0.6 * n, q + s * u + 0.1 * n  # 0.6 m from the wall, straight at it
+            out = grid.try_step(np.array([start[0], 0, start[1]]), np.array([end[0], 0, end[1]]))
+            d = float((out[[0, 2]] - q) @ n)
+            assert EROSION_M <= d <= EROSION_M + 1e-4 + 1e-6, (angle, d)
+            assert grid.is_navigable(out)
+        # Parallel to the wall, 1 mm inside the boundary it sees along the wall; 1 mm outside is not navigable.
+        a, b = q - 0.8 * u + (EROSION_M + 1e-3) * n, q + 0.8 * u + (EROSION_M + 1e-3) * n
+        assert grid.line_of_sight(np.array([a[0], 0, a[1]]), np.array([b[0], 0, b[1]]))
+        c = q + (EROSION_M - 1e-3) * n
+        assert not grid.is_navigable(np.array([c[0], 0, c[1]]))
+
+
+def test_is_navigable_matches_a_brute_force_reference(door_room):
+    """Cell classes and per-tile segment lists (the optimization) give the same answer as the definition: a
+    usable floor cell and the distance to every segment >= the clearance."""
+    grid = door_room
+    rng = np.random.default_rng(21)
+    pts = np.concatenate([rng.uniform([-0.3, -0.3], [5.3, 4.3], size=(1200, 2)),
+                          rng.uniform([1.8, 1.6], [3.2, 2.5], size=(400, 2))])  # and the doorway's boundary cells
+    for x, z in pts:
+        r, c = grid.cell_of(np.array([x, 0, z]))
+        usable = grid._inside(r, c) and grid.floor[r, c] and not grid.obstacles[r, c]
+        d = min(_point_segment_dist(np.array([x, z]), s[:2], s[2:]) for s in grid.segments)
+        assert grid.is_navigable(np.array([x, 0.0, z])) == (usable and d >= grid.clearance_m - 1e-9), (x, z, d)
