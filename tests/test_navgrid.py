@@ -69,19 +69,22 @@ def _rounded_rect(x0, z0, x1, z1, r, n=90) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def _taut_path(s, g, obstacle, valid) -> float:
+def _taut_path(s, g, obstacle, valid=None) -> float:
     """Length of the shortest s-g path around a convex obstacle polygon: the hull chain from s to g that
-    ``valid`` (a predicate on the chain's (n, 2) points) accepts; exactly one chain must be valid."""
+    ``valid`` (a predicate on the chain's (n, 2) points) accepts; exactly one chain must be valid. Without
+    ``valid`` (a free-standing obstacle), the shorter chain."""
     pts = np.vstack([s, g, obstacle])
     order = list(ConvexHull(pts).vertices)
     assert 0 in order and 1 in order, "s and g must lie outside the obstacle's hull"
     i, j, n = order.index(0), order.index(1), len(order)
     chains = [[order[(i + k) % n] for k in range((j - i) % n + 1)],
               [order[(j + k) % n] for k in range((i - j) % n + 1)]]
-    ok = [c for c in chains if valid(pts[c])]
+    lengths = [float(sum(np.linalg.norm(pts[c[k + 1]] - pts[c[k]]) for k in range(len(c) - 1))) for c in chains]
+    if valid is None:
+        return min(lengths)
+    ok = [n for c, n in zip(chains, lengths) if valid(pts[c])]
     assert len(ok) == 1
-    c = ok[0]
-    return float(sum(np.linalg.norm(pts[c[k + 1]] - pts[c[k]]) for k in range(len(c) - 1)))
+    return ok[0]
 
 
 # ------------------------------------------------------------------------------------------------ scenes
@@ -242,13 +245,72 @@ def test_corner_and_door_paths_never_cut_through_walls(l_corridor, door_room):
             assert geo <= 1.02 * analytic + 0.10, (s, g, geo, analytic)  # never cuts through walls
 
 
-def test_corner_and_door_geodesic_within_two_percent_of_analytic(l_corridor, door_room):
-    worst = 0.0
-    for grid, pairs, ref in ((l_corridor, _l_pairs(l_corridor, 25, 2), _l_reference),
-                             (door_room, _door_pairs(door_room, 25, 3), _door_reference)):
-        for s, g in pairs:
-            worst = max(worst, abs(grid.geodesic_distance(s, g) / ref(s, g) - 1.0))
-    assert worst < 0.02, worst
+def _corner_parts():
+    """A 6 x 6 m room whose top-left quarter [0, 3] x [3, 6] (shifted by OFF) is a solid block: one convex corner
+    at (3, 3) + OFF."""
+    o = OFF
+    return _room_parts(o, o, 6 + o, 6 + o) + [_wall(o, 3 + o, 3 + o, 6 + o)]
+
+
+def _corner_pairs(grid, n, seed):
+    """Start below the block, goal right of it, the straight line between them through the block."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    while len(pairs) < n:
+        s = np.array([rng.uniform(0.4, 2.0) + OFF, 0.0, rng.uniform(1.5, 2.6) + OFF])
+        g = np.array([rng.uniform(3.4, 4.5) + OFF, 0.0, rng.uniform(4.0, 5.6) + OFF])
+        block = _rounded_rect(OFF, 3 + OFF, 3 + OFF, 6 + OFF, EROSION_M)
+        if grid.is_navigable(s) and grid.is_navigable(g) and _taut_path(
+                s[[0, 2]], g[[0, 2]], block, lambda p: p[:, 1].max() < 6.0) > math.hypot(*(s - g)[[0, 2]]) + 0.01:
+            pairs.append((s, g))
+    return pairs
+
+
+def _corner_reference(s, g):
+    block = _rounded_rect(OFF, 3 + OFF, 3 + OFF, 6 + OFF, EROSION_M)
+    return _taut_path(s[[0, 2]], g[[0, 2]], block, lambda p: p[:, 1].max() < 6.0 + OFF)  # around (3, 3)
+
+
+PILLAR = (2.8 + OFF, 2.3 + OFF, 3.2 + OFF, 2.7 + OFF)
+
+
+def _pillar_pairs(grid, n, seed):
+    """Start left of a 0.4 m square pillar, goal right of it, the straight line between them through it."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    while len(pairs) < n:
+        s = np.array([rng.uniform(0.8, 2.2) + OFF, 0.0, rng.uniform(2.25, 2.75) + OFF])
+        g = np.array([rng.uniform(3.8, 5.2) + OFF, 0.0, rng.uniform(2.25, 2.75) + OFF])
+        if grid.is_navigable(s) and grid.is_navigable(g):
+            pairs.append((s, g))
+    return pairs
+
+
+def _pillar_reference(s, g):
+    return _taut_path(s[[0, 2]], g[[0, 2]], _rounded_rect(*PILLAR, EROSION_M))  # the shorter way round
+
+
+@pytest.mark.parametrize("case", ["one corner", "L corridor", "doorway", "pillar"])
+def test_geodesic_within_half_a_percent_of_analytic(case, l_corridor, door_room):
+    """Against the exact shortest path in the eroded free space (taut string around the obstacle dilated by
+    0.20 m, circular corners): within 0.5 %, and never shorter (the corner polygons are circumscribed)."""
+    if case == "one corner":
+        grid = _grid(_corner_parts())
+        pairs, ref = _corner_pairs(grid, 20, 8), _corner_reference
+    elif case == "L corridor":
+        grid, pairs, ref = l_corridor, _l_pairs(l_corridor, 20, 2), _l_reference
+    elif case == "doorway":
+        grid, pairs, ref = door_room, _door_pairs(door_room, 20, 3), _door_reference
+    else:
+        grid = _grid(_room_parts(OFF, OFF, 6 + OFF, 5 + OFF) + [_wall(*PILLAR)])
+        pairs, ref = _pillar_pairs(grid, 20, 9), _pillar_reference
+    errors = []
+    for s, g in pairs:
+        analytic = ref(s, g)
+        assert math.hypot(*(s - g)[[0, 2]]) < analytic - 0.01  # the straight line is blocked
+        errors.append(grid.geodesic_distance(s, g) / analytic - 1.0)
+        errors.append(grid.geodesic_distance(g, s) / analytic - 1.0)
+    assert -1e-4 < min(errors) and max(errors) < 0.005, (case, min(errors), max(errors))
 
 
 def test_door_connects_rooms_and_has_eroded_width(door_room):
