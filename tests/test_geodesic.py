@@ -1,0 +1,87 @@
+"""The corner visibility graph: node placement, the per-cell served lists against exact visibility tests (the
+naive reference), and shortest paths whose vertices add up to the geodesic distance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mapless.config import Config
+from mapless.scenes import geodesic
+from mapless.scenes.catalog import load_scene
+
+
+@pytest.fixture(scope="module")
+def house():
+    return load_scene("procedural/apartment/1100001", Config()).navgrid
+
+
+def test_corner_nodes_circumscribe_the_corners_of_a_box():
+    """A 1 x 0.5 m box: four 90 deg corners, each a polygon of 6 steps of 15 deg (7 nodes) at r / cos(7.5 deg)
+    (+0.1 mm) from its corner, on the outside, with cones that tile the quadrant of normals."""
+    x0, z0, x1, z1 = 0.0, 0.0, 1.0, 0.5
+    segs = np.array([[x0, z0, x1, z0], [x1, z0, x1, z1], [x1, z1, x0, z1], [x0, z1, x0, z0]])
+    r, step = 0.2, math.radians(15.0)
+    nodes, mid, half = geodesic.corner_nodes(segs, r, step)
+    assert len(nodes) == 28
+    corners = np.array([[x0, z0], [x1, z0], [x1, z1], [x0, z1]])
+    d = np.hypot(*(nodes[:, None] - corners[None]).transpose(2, 0, 1))
+    nearest = d.argmin(axis=1)
+    np.testing.assert_allclose(d.min(axis=1), r / math.cos(step / 2) + geodesic.NODE_MARGIN_M)
+    assert (np.bincount(nearest) == 7).all()
+    for k, corner in enumerate(corners):
+        out = nodes[nearest == k] - corner
+        outward = np.sign(corner - corners.mean(axis=0))
+        assert ((out * outward) >= -1e-12).all()  # in the corner's exterior quadrant
+        lo, hi = np.sort(mid[nearest == k] - half[nearest == k]), np.sort(mid[nearest == k] + half[nearest == k])
+        np.testing.assert_allclose(lo[1:], hi[:-1], atol=1e-12)  # cones meet edge to edge
+        assert hi[-1] - lo[0] == pytest.approx(math.pi / 2)
+
+
+def test_served_cells_match_exact_visibility(house):
+    """The precomputed per-cell candidates (the optimization) give the distance that exact visibility tests
+    from the point to every node give, to 1 mm, and they never leave a navigable cell unserved here."""
+    grid = house
+    graph = grid.corner_graph()
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(4):
+        goal = grid.sample_navigable(rng)
+        field = grid.distance_field(goal)
+        for _ in range(60):
+            p = grid.sample_navigable(rng, grid.island_of(goal))
+            row, col = grid.cell_of(p)
+            xz = p[[0, 2]]
+            fast = geodesic.first_vertex(graph, field, xz, row * grid.shape[1] + col)
+            exact = geodesic.exact_first_vertex(graph, field, xz, grid.segments, grid.clearance_m)
+            assert fast[1] != -2 and math.isfinite(exact[0])
+            worst = max(worst, abs(fast[0] - exact[0]))
+    assert worst < 1e-3, worst
+
+
+def test_shortest_path_vertices_add_up_to_the_geodesic(house):
+    grid = house
+    rng = np.random.default_rng(4)
+    bends = 0
+    for _ in range(30):
+        goal = grid.sample_navigable(rng)
+        start = grid.sample_navigable(rng, grid.island_of(goal))
+        field = grid.distance_field(goal)
+        path = grid.shortest_path(field, start)
+        np.testing.assert_allclose(path[-1], [goal[0], grid.floor_y, goal[2]])
+        pts = np.vstack([start[[0, 2]], path[:, [0, 2]]])
+        length = np.hypot(*np.diff(pts, axis=0).T).sum()
+        assert length == pytest.approx(grid.geodesic_distance(start, goal), abs=1e-9)
+        # Every leg between two vertices is a clear straight line.
+        assert all(grid.line_of_sight(path[k], path[k + 1]) for k in range(len(path) - 1))
+        bends += len(path) > 1
+    assert bends > 5
+
+
+def test_goal_field_of_an_unreachable_goal_is_infinite(house):
+    grid = house
+    field = grid.distance_field(np.array([1e3, 0.0, 1e3]))
+    assert np.isinf(field.node_dist).all() and not field.goal_visible.any()
+    assert grid.distance_at(field, grid.sample_navigable(np.random.default_rng(5))) == math.inf
