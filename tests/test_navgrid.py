@@ -623,7 +623,9 @@ def _boundary_distance(grid, q, n):
     """Distance from the wall point q along the inward normal n at which the area becomes navigable (bisection
     to 1e-9 m between 0.1 m, not navigable, and 0.4 m, navigable)."""
     lo, hi = 0.1, 0.4
-    at = lambda d: np.array([q[0] + d * n[0], 0.0, q[1] + d * n[1]])  # noqa: E731
+    def at(d):
+        return np.array([q[0] + d * n[0], 0.0, q[1] + d * n[1]])
+
     assert not grid.is_navigable(at(lo)) and grid.is_navigable(at(hi))
     while hi - lo > 1e-9:
         mid = (lo + hi) / 2

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapless.scenes.planar import capsule_hits, min_segment_distance, segment_distances, wrap_half_turn
+from mapless.scenes.planar import (
+    capsule_hits,
+    min_segment_distance,
+    segment_distances,
+    wrap_half_turn,
+)
 
 
 def _segments(rng, n):

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from mapless.scenes.planar import capsule_hits, pair_hits, wrap_half_turn
+from mapless.scenes.planar import pair_hits, wrap_half_turn
 
 NODE_MARGIN_M = 1e-4
 """Nodes sit this much beyond the circumscribed polygon's radius, so that chords keep the clearance robustly."""
@@ -280,7 +280,7 @@ def served_cells(nodes: np.ndarray, mid: np.ndarray, half: np.ndarray, segs: np.
     along its tangent directions (two opposite wedges of rays around the tangent line), ``batch`` nodes at a
     time (neighbours on one corner see nearly the same obstacles)."""
     width = 2 * (half + WIDEN_RAD)
-    n_rays = int(math.ceil(float(width.max(initial=0.0)) / RAY_STEP_RAD)) + 1
+    n_rays = math.ceil(float(width.max(initial=0.0)) / RAY_STEP_RAD) + 1
     cell_ids, node_ids = [], []
     for v0 in range(0, len(nodes), batch):
         v = np.repeat(np.arange(v0, min(v0 + batch, len(nodes))), 2)
@@ -320,7 +320,7 @@ def goal_field(graph: CornerGraph, goal: np.ndarray, segs: np.ndarray, radius: f
     shrunk = radius - 2e-9
     n = len(graph.nodes)
     sectors = 16  # the circle in sectors, each ray tested only against the capsules in its sector's view
-    n_rays = int(round(2 * np.pi / sectors / GOAL_RAY_STEP_RAD)) + 1
+    n_rays = round(2 * np.pi / sectors / GOAL_RAY_STEP_RAD) + 1
     starts = np.arange(sectors) * (2 * np.pi / sectors)
     visible = np.zeros(lattice.usable.size, bool)
     visible[wedge_cells(np.repeat(g[None], sectors, axis=0), starts, np.full(sectors, 2 * np.pi / sectors), n_rays,

@@ -431,7 +431,6 @@ def _floor_edge_segments(floor: np.ndarray, origin: tuple[float, float], h: floa
     """(F, 4) the cell edges between floor and non-floor cells that are more than one cell from every wall
     segment: a floor edge with nothing standing on it (a ledge, a hole) bounds the navigable area too, while one
     along a wall (the usual case) is left to the wall's exact segment."""
-    rows, cols = floor.shape
     x0, z0 = origin
     r, c = np.nonzero(floor[:, :-1] != floor[:, 1:])  # between (r, c) and (r, c + 1): the line x = x0 + (c + 1) h
     vertical = np.stack([x0 + (c + 1) * h, z0 + r * h, x0 + (c + 1) * h, z0 + (r + 1) * h], axis=1)
