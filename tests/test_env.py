@@ -350,8 +350,8 @@ def test_walking_into_a_wall_stops_at_it_without_sliding(room_dir):
     # Straight from the start: 1.8 m to reach z = 0.2 along z means 1.8 / cos 30 = 2.08 m, the 9th step.
     assert collided_at == 9
     assert info["collisions"] == 20 - collided_at
-    # It stopped at the edge of the navigable area, about one agent radius (+ erosion rounding) from the wall.
-    assert 0.15 <= stop_point[1] <= 0.3
+    # It stopped at the edge of the navigable area, the 0.20 m clearance from the wall (pulled back 1e-4 m).
+    assert 0.2 <= stop_point[1] <= 0.2 + 1e-4 + 1e-6
     assert stop_point[0] == pytest.approx(start[0] + heading[0] * (2.0 - stop_point[1]) / -heading[1], abs=1e-6)
     ahead = stop_point + 0.02 * heading
     assert not grid.is_navigable(np.array([ahead[0], 0.0, ahead[1]]))

@@ -1,10 +1,12 @@
-"""The navigation grid: erosion, islands, geodesics against analytic paths, try_step, snapping, the rasterizer.
+"""The navigation grid: exact clearance, islands, geodesics against analytic paths, try_step, snapping, the
+rasterizer.
 
-Scenes are built from ``shapes.quad`` / ``shapes.box`` at the defaults (0.05 m cells, agent radius 0.18 m, height
-0.88 m). Walls are placed off the cell lattice (offset 0.013 m) unless a test says otherwise, so that no wall face
-lies exactly half a cell from a cell centre (the conservative wall marking would then be a floating-point tie).
+Scenes are built from ``shapes.quad`` / ``shapes.box`` at the defaults (0.05 m cells, 0.20 m clearance, agent
+height 0.88 m). Walls are placed off the cell lattice (offset 0.013 m) unless a test says otherwise, so that no
+wall face lies exactly half a cell from a cell centre (the conservative obstacle marking would then be a
+floating-point tie).
 
-Reference shortest paths: the eroded obstacle is the wall block dilated by r = 0.20 m (the erosion of the grid,
+Reference shortest paths: the obstacle of the free space is the wall block dilated by r = 0.20 m (the clearance,
 HABITAT_FACTS section 1), a rounded rectangle; the shortest path from s to g around one convex obstacle is the
 shorter valid chain of the convex hull of the obstacle and {s, g} (the taut string), computed with scipy.
 """
@@ -125,7 +127,7 @@ def door_room():
 
 # ------------------------------------------------------------------------------------------------ empty room
 def test_empty_room_geodesic_is_euclidean(room):
-    """Pairs at least 1 m apart: |geodesic / euclidean - 1| < 1 % (FMM, 0.05 m cells)."""
+    """Pairs at least 1 m apart: |geodesic / euclidean - 1| < 1 % (the straight line: it is exact here)."""
     rng = np.random.default_rng(0)
     ratios = []
     for _ in range(40):
@@ -233,8 +235,8 @@ def _door_reference(s, g):
 
 
 def test_corner_and_door_paths_never_cut_through_walls(l_corridor, door_room):
-    """Lower bound: the grid geodesic is never shorter than the taut path around the eroded corner / jamb
-    (1 % slack for the erosion's cell quantization), and the straight line through the wall is shorter."""
+    """Lower bound: the geodesic is never shorter than the taut path around the dilated corner / jamb, and the
+    straight line through the wall is shorter."""
     for grid, pairs, ref in ((l_corridor, _l_pairs(l_corridor, 25, 2), _l_reference),
                              (door_room, _door_pairs(door_room, 25, 3), _door_reference)):
         for s, g in pairs:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mapless.scenes.planar import (
+    capsule_hit,
     capsule_hits,
     min_segment_distance,
     segment_distances,
@@ -58,6 +59,18 @@ def test_capsule_hits_match_marching_along_the_ray():
         else:
             assert t[inside[0] - 1] - 1e-9 <= hit <= t[inside[0]] + 1e-9, (o, d, hit, t[inside[0]])
     assert np.isinf(capsule_hits(origins, deltas, segs[:0], radius)).all()
+
+
+def test_scalar_capsule_hit_matches_the_vectorized_kernel():
+    rng = np.random.default_rng(2)
+    segs = _segments(rng, 8)
+    origins = rng.uniform(-2.0, 2.0, size=(300, 2))
+    deltas = rng.uniform(-3.0, 3.0, size=(300, 2))
+    deltas[:3] = 0.0
+    want = capsule_hits(origins, deltas, segs, 0.2)
+    got = [capsule_hit(o[0], o[1], d[0], d[1], segs.tolist(), 0.2) for o, d in zip(origins, deltas)]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert np.isfinite(want).sum() > 50 and (want == 0).sum() > 10  # hits, misses and starts inside
 
 
 def test_wrap_half_turn_gives_line_angles():

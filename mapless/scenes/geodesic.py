@@ -353,15 +353,15 @@ def first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, cell: int)
     return (float(vals[k]), int(cand[k])) if vals[k] < math.inf else (math.inf, -2)
 
 
-def exact_first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, segs: np.ndarray,
-                       radius: float) -> tuple[float, int]:
-    """``first_vertex`` by exact visibility tests from ``p`` to the goal and to every node that reaches it:
-    the fallback for unserved cells and the naive reference."""
+def exact_first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, segs: np.ndarray, radius: float,
+                       nodes: np.ndarray | None = None) -> tuple[float, int]:
+    """``first_vertex`` by exact visibility tests from ``p`` to the goal and to every node that reaches it (or
+    to those of ``nodes``): the fallback for unserved cells and the naive reference."""
     g = field.goal[[0, 2]]
     shrunk = radius - 2e-9
     if segments_clear(p[None], g[None], segs, shrunk)[0]:
         return float(np.hypot(*(p - g))), -1
-    cand = np.nonzero(np.isfinite(field.node_dist))[0]
+    cand = np.nonzero(np.isfinite(field.node_dist))[0] if nodes is None else nodes[np.isfinite(field.node_dist[nodes])]
     cand = cand[segments_clear(np.repeat(p[None], len(cand), axis=0), graph.nodes[cand], segs, shrunk)]
     if len(cand) == 0:
         return math.inf, -2

@@ -35,7 +35,7 @@ from mapless.config import AgentConfig, NavGridConfig
 from mapless.errors import MaplessError
 from mapless.scenes import geodesic
 from mapless.scenes.mesh import SceneMesh
-from mapless.scenes.planar import capsule_hits, min_segment_distance, segment_distances
+from mapless.scenes.planar import capsule_hit, min_segment_distance, segment_distances
 
 BLOCKED, CLEAR, BOUNDARY = 0, 1, 2
 TILE_CELLS = 20
@@ -291,9 +291,12 @@ class NavGrid:
         r0, r1 = sorted((math.floor((sz - self.origin[1]) / h), math.floor((ez - self.origin[1]) / h)))
         if self._inside(r0, c0) and self._inside(r1, c1) and (self._cell_class[r0 : r1 + 1, c0 : c1 + 1] == CLEAR).all():
             return math.inf
-        near = self._segments_near(min(sx, ex), min(sz, ez), max(sx, ex), max(sz, ez))
-        return float(capsule_hits(np.array([[sx, sz]]), np.array([[ex - sx, ez - sz]]), near,
-                                  self.clearance_m - 2 * TOLERANCE_M)[0])
+        x0, z0, x1, z1 = min(sx, ex), min(sz, ez), max(sx, ex), max(sz, ez)
+        near = self._segments_near(x0, z0, x1, z1)
+        r = self.clearance_m
+        near = near[(np.minimum(near[:, 0], near[:, 2]) <= x1 + r) & (np.maximum(near[:, 0], near[:, 2]) >= x0 - r)
+                    & (np.minimum(near[:, 1], near[:, 3]) <= z1 + r) & (np.maximum(near[:, 1], near[:, 3]) >= z0 - r)]
+        return capsule_hit(sx, sz, ex - sx, ez - sz, near.tolist(), r - 2 * TOLERANCE_M)
 
     # -------------------------------------------------------------------------------------------- geodesics
     def _lattice(self) -> geodesic.Lattice:
@@ -347,14 +350,24 @@ class NavGrid:
         return np.stack([xz[:, 0], np.full(len(xz), self.floor_y), xz[:, 1]], axis=1)
 
     def _first_vertex(self, field_: geodesic.GoalField, point: np.ndarray) -> tuple[float, int]:
-        """(distance, first path vertex: -1 goal, else node) from the point's cell, or by exact visibility
-        tests where its cell is served by no node that reaches the goal; (inf, -2) when unreachable."""
+        """(distance, first path vertex: -1 goal, else node) from the point's cell. Where its cell is served by
+        no node that reaches the goal (its centre lies within the clearance of a wall, so nothing sees it), by
+        exact visibility tests from the point to the goal and the nodes serving the 3 x 3 cells around it, then,
+        if none of those is visible, to every node; (inf, -2) when unreachable."""
         row, col = self.cell_of(point)
         if not self._inside(row, col):
             return math.inf, -2
         p = np.array([float(point[0]), float(point[2])])
         graph = self.corner_graph()
-        found = geodesic.first_vertex(graph, field_, p, row * self.shape[1] + col)
+        cols = self.shape[1]
+        found = geodesic.first_vertex(graph, field_, p, row * cols + col)
+        if found[1] != -2:
+            return found
+        r0, r1, c0, c1 = max(row - 1, 0), min(row + 2, self.shape[0]), max(col - 1, 0), min(col + 2, cols)
+        cells = [r * cols + c for r in range(r0, r1) for c in range(c0, c1)]
+        cand = np.unique(np.concatenate([graph.served_idx[graph.served_ptr[k] : graph.served_ptr[k + 1]]
+                                         for k in cells]))
+        found = geodesic.exact_first_vertex(graph, field_, p, self.segments, self.clearance_m, cand)
         if found[1] != -2:
             return found
         return geodesic.exact_first_vertex(graph, field_, p, self.segments, self.clearance_m)
@@ -368,7 +381,7 @@ def build_navgrid(
     floor_y: float | None = None,
     source: str = "mesh",
 ) -> NavGrid:
-    """Slice ``mesh`` into the eroded navigation grid of one floor level.
+    """Slice ``mesh`` into the navigation grid of one floor level (``cfg.clearance_m`` from every obstacle).
 
     ``floor_y`` picks the level (e.g. an episode's start height); None takes the level with the largest walkable
     floor area. ``source`` names the mesh in errors. Raises NavGridError if there is no walkable floor.

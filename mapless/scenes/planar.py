@@ -8,6 +8,8 @@ segment is a row (ax, az, bx, bz), a point a row (x, z).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -43,6 +45,45 @@ def capsule_hits(origins: np.ndarray, deltas: np.ndarray, segs: np.ndarray, radi
     o, d = origins[:, None, :], deltas[:, None, :]
     return pair_hits(o[..., 0], o[..., 1], d[..., 0], d[..., 1], segs[None, :, 0], segs[None, :, 1],
                      segs[None, :, 2], segs[None, :, 3], radius).min(axis=1)
+
+
+def capsule_hit(sx: float, sz: float, dx: float, dz: float, segs: list, radius: float) -> float:
+    """``capsule_hits`` for one ray and a few segments (a list of (ax, az, bx, bz)) in plain Python: a step's
+    collision test, where numpy's per-call overhead would exceed the arithmetic. Same rules, same result."""
+    best = math.inf
+    qa = dx * dx + dz * dz
+    r2 = radius * radius
+    for ax, az, bx, bz in segs:
+        for cx, cz in ((ax, az), (bx, bz)):
+            rx, rz = sx - cx, sz - cz
+            qb = dx * rx + dz * rz
+            qc = rx * rx + rz * rz - r2
+            if qa == 0:
+                if qc < 0:
+                    return 0.0
+                continue
+            disc = qb * qb - qa * qc
+            if disc > 0:
+                root = math.sqrt(disc)
+                if root - qb > 0:
+                    best = min(best, max((-qb - root) / qa, 0.0))
+        ex, ez = bx - ax, bz - az
+        length = math.hypot(ex, ez)
+        if length == 0:
+            continue
+        ux, uz = ex / length, ez / length
+        rx, rz = sx - ax, sz - az
+        lo, hi = 0.0, math.inf
+        for x0, v, a, b in ((rx * ux + rz * uz, dx * ux + dz * uz, 0.0, length),
+                            (rz * ux - rx * uz, dz * ux - dx * uz, -radius, radius)):
+            if v != 0:
+                ta, tb = (a - x0) / v, (b - x0) / v
+                lo, hi = max(lo, min(ta, tb)), min(hi, max(ta, tb))
+            elif not a < x0 < b:
+                lo, hi = math.inf, -math.inf
+        if hi > lo:
+            best = min(best, lo)
+    return best
 
 
 def pair_hits(ox, oz, dx, dz, ax, az, bx, bz, radius: float) -> np.ndarray:
