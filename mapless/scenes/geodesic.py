@@ -15,10 +15,11 @@ longer than the exact arc by at most tan(step/2)/(step/2) - 1 of the arc's lengt
 * Per query point p: the distance is |p - goal| when p's cell sees the goal, else the smallest
   ``dist(v) + |p - v|`` over the nodes v its cell is *served* by: nodes whose view of the cell centre is clear
   and tangent to their corner (precomputed per scene by casting rays from every node, 0.5 deg apart, within its
-  tangent directions; a cell counts as seen only when both neighbouring rays reach past its centre).
-  Visibility is tested at cell centres, so near the edge of a shadow the result may use a path that is off by
-  a second-order amount (sub-millimetre at these scales). A cell served by no node falls back to exact
-  visibility tests from p to every node (``exact_first_vertex``, also the naive reference in tests).
+  tangent directions; a cell centre counts as seen when both neighbouring rays reach past it, and is tested
+  exactly when only one does). Visibility is decided at cell centres, so near the edge of a shadow a point may
+  use a path that is off by a second-order amount (under 1 mm in the tests). A cell served by no node (its
+  centre lies within the clearance of a wall) falls back to exact visibility tests from p
+  (``exact_first_vertex``, also the naive reference in tests).
 
 Angles are in the x-z plane, ``atan2(z, x)``; a node's *cone* is the range of normal directions of the lines that
 support its corner polygon there, given as a centre and half-width (radians).
