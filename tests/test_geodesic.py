@@ -61,6 +61,41 @@ def test_served_cells_match_exact_visibility(house):
     assert worst < 1e-3, worst
 
 
+def _wall_points(grid, rng, island, n, navigable_centre):
+    """n points where an agent walking straight at a wall stops (about 1e-4 m inside the clearance), in cells
+    whose centre is (or is not) navigable."""
+    out = []
+    while len(out) < n:
+        s = grid.sample_navigable(rng, island)
+        a = rng.uniform(0, 2 * math.pi)
+        p = grid.try_step(s, s + 10 * np.array([math.cos(a), 0.0, math.sin(a)]))
+        r, c = grid.cell_of(p)
+        if bool(grid.navigable[r, c]) == navigable_centre and grid.island_of(p) == island:
+            out.append(p)
+    return out
+
+
+@pytest.mark.parametrize("navigable_centre", [False, True])
+def test_agents_standing_at_a_wall_get_the_exact_geodesic(house, navigable_centre):
+    """At a wall the agent's view differs from its cell centre's: a centre within the clearance sees nothing,
+    and near a convex corner the point lies between the corner's arc and its circumscribed polygon, where the
+    adjacent node is not tangent. Distances there match exact visibility tests from the point: equal where the
+    centre is within the clearance, within 2 mm and never shorter elsewhere (the cell's candidates, first leg
+    checked)."""
+    grid = house
+    graph = grid.corner_graph()
+    rng = np.random.default_rng(6)
+    errors = []
+    for _ in range(4):
+        goal = grid.sample_navigable(rng)
+        field = grid.distance_field(goal)
+        for p in _wall_points(grid, rng, grid.island_of(goal), 40, navigable_centre):
+            exact = geodesic.exact_first_vertex(graph, field, p[[0, 2]], grid.segments, grid.clearance_m)
+            errors.append(grid.distance_at(field, p) - exact[0])
+    worst = 1e-9 if not navigable_centre else 2e-3
+    assert min(errors) >= -1e-9 and max(errors) < worst, (min(errors), max(errors))
+
+
 def test_shortest_path_vertices_add_up_to_the_geodesic(house):
     grid = house
     rng = np.random.default_rng(4)

@@ -17,9 +17,14 @@ longer than the exact arc by at most tan(step/2)/(step/2) - 1 of the arc's lengt
   and tangent to their corner (precomputed per scene by casting rays from every node, 0.5 deg apart, within its
   tangent directions; a cell centre counts as seen when both neighbouring rays reach past it, and is tested
   exactly when only one does). Visibility is decided at cell centres, so near the edge of a shadow a point may
-  use a path that is off by a second-order amount (under 1 mm in the tests). A cell served by no node (its
-  centre lies within the clearance of a wall) falls back to exact visibility tests from p
-  (``exact_first_vertex``, also the naive reference in tests).
+  use a path that is off by a second-order amount (under 1 mm in the tests).
+* Where a point's view may differ from its cell centre's (``navgrid.NavGrid._first_vertex``): in a cell whose
+  centre lies within the clearance of a wall (an agent standing at it; no node sees that centre), in a cell
+  with no candidates, or in a boundary cell whose first leg proves blocked from the point, exact visibility
+  tests from p decide (``best_first_vertex``: the goal, then nodes in increasing ``dist(v) + |p - v|``, stopping
+  at the first visible one). A point near a convex corner can lie between the corner's arc and its
+  circumscribed polygon, where the way on via the adjacent node is not tangent; the exact tests take it.
+  ``exact_first_vertex`` (every node tested) is the naive reference in tests.
 
 Angles are in the x-z plane, ``atan2(z, x)``; a node's *cone* is the range of normal directions of the lines that
 support its corner polygon there, given as a centre and half-width (radians).
@@ -357,7 +362,7 @@ def first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, cell: int)
 def exact_first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, segs: np.ndarray, radius: float,
                        nodes: np.ndarray | None = None) -> tuple[float, int]:
     """``first_vertex`` by exact visibility tests from ``p`` to the goal and to every node that reaches it (or
-    to those of ``nodes``): the fallback for unserved cells and the naive reference."""
+    to those of ``nodes``): the naive reference for ``first_vertex`` and ``best_first_vertex``."""
     g = field.goal[[0, 2]]
     shrunk = radius - 2e-9
     if segments_clear(p[None], g[None], segs, shrunk)[0]:
@@ -369,3 +374,30 @@ def exact_first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, segs
     vals = field.node_dist[cand] + np.hypot(graph.nodes[cand, 0] - p[0], graph.nodes[cand, 1] - p[1])
     k = int(np.argmin(vals))
     return float(vals[k]), int(cand[k])
+
+
+def best_first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, segs: np.ndarray, radius: float,
+                      batch: int = 32) -> tuple[float, int]:
+    """``exact_first_vertex``'s answer with few visibility tests: the goal (no path via a node is shorter than
+    a clear straight line) and the nodes in increasing order of ``dist(v) + |p - v|``, ``batch`` at a time
+    (doubling), stopping at the first visible one, which no later node can beat. For points whose cell's
+    precomputed candidates do not hold (see ``navgrid.NavGrid._first_vertex``)."""
+    g = field.goal[[0, 2]]
+    shrunk = radius - 2e-9
+    cand = np.nonzero(np.isfinite(field.node_dist))[0]
+    vals = field.node_dist[cand] + np.hypot(graph.nodes[cand, 0] - p[0], graph.nodes[cand, 1] - p[1])
+    order = cand[np.argsort(vals, kind="stable")]
+    targets = np.concatenate([g[None], graph.nodes[order]])  # target 0 is the goal, target k > 0 node order[k - 1]
+    start = 0
+    while start < len(targets):
+        ok = segments_clear(np.repeat(p[None], len(targets[start : start + batch]), axis=0),
+                            targets[start : start + batch], segs, shrunk)
+        if ok.any():
+            k = start + int(np.argmax(ok))
+            if k == 0:
+                return float(np.hypot(*(p - g))), -1
+            v = int(order[k - 1])
+            return float(field.node_dist[v] + np.hypot(*(graph.nodes[v] - p))), v
+        start += batch
+        batch *= 2
+    return math.inf, -2

@@ -350,27 +350,27 @@ class NavGrid:
         return np.stack([xz[:, 0], np.full(len(xz), self.floor_y), xz[:, 1]], axis=1)
 
     def _first_vertex(self, field_: geodesic.GoalField, point: np.ndarray) -> tuple[float, int]:
-        """(distance, first path vertex: -1 goal, else node) from the point's cell. Where its cell is served by
-        no node that reaches the goal (its centre lies within the clearance of a wall, so nothing sees it), by
-        exact visibility tests from the point to the goal and the nodes serving the 3 x 3 cells around it, then,
-        if none of those is visible, to every node; (inf, -2) when unreachable."""
+        """(distance, first path vertex: -1 goal, else node), or (inf, -2) when unreachable or off the grid.
+
+        From the candidates precomputed for the point's cell centre; in a boundary cell (within a cell of the
+        navigable area's edge) the point may not see what the centre sees, so the first leg is checked exactly.
+        Where that leg is blocked, the cell has no candidates, or its centre is not navigable (an agent standing
+        at a wall: no node sees that centre), by exact visibility tests from the point
+        (``geodesic.best_first_vertex``)."""
         row, col = self.cell_of(point)
         if not self._inside(row, col):
             return math.inf, -2
         p = np.array([float(point[0]), float(point[2])])
         graph = self.corner_graph()
-        cols = self.shape[1]
-        found = geodesic.first_vertex(graph, field_, p, row * cols + col)
-        if found[1] != -2:
-            return found
-        r0, r1, c0, c1 = max(row - 1, 0), min(row + 2, self.shape[0]), max(col - 1, 0), min(col + 2, cols)
-        cells = [r * cols + c for r in range(r0, r1) for c in range(c0, c1)]
-        cand = np.unique(np.concatenate([graph.served_idx[graph.served_ptr[k] : graph.served_ptr[k + 1]]
-                                         for k in cells]))
-        found = geodesic.exact_first_vertex(graph, field_, p, self.segments, self.clearance_m, cand)
-        if found[1] != -2:
-            return found
-        return geodesic.exact_first_vertex(graph, field_, p, self.segments, self.clearance_m)
+        if self.navigable[row, col]:
+            found = geodesic.first_vertex(graph, field_, p, row * self.shape[1] + col)
+            if found[1] != -2:
+                if self._cell_class[row, col] == CLEAR:
+                    return found
+                target = field_.goal[[0, 2]] if found[1] == -1 else graph.nodes[found[1]]
+                if self._first_hit(p[0], p[1], float(target[0]), float(target[1])) > 1.0:
+                    return found
+        return geodesic.best_first_vertex(graph, field_, p, self.segments, self.clearance_m)
 
 
 # ----------------------------------------------------------------------------------------------- building
@@ -408,7 +408,7 @@ def build_navgrid(
     fmin = floor_tris[:, :, [0, 2]].reshape(-1, 2).min(axis=0)
     fmax = floor_tris[:, :, [0, 2]].reshape(-1, 2).max(axis=0)
     origin = (math.floor(fmin[0] / h) * h - 2 * h, math.floor(fmin[1] / h) * h - 2 * h)
-    shape = (int(math.ceil((fmax[1] - origin[1]) / h)) + 2, int(math.ceil((fmax[0] - origin[0]) / h)) + 2)
+    shape = (math.ceil((fmax[1] - origin[1]) / h) + 2, math.ceil((fmax[0] - origin[0]) / h) + 2)
     if shape[0] * shape[1] > 4000 * 4000:
         raise NavGridError(f"{source}: floor spans {fmax - fmin} m, too large for a {h} m grid")
 
@@ -457,7 +457,7 @@ def _floor_edge_segments(floor: np.ndarray, origin: tuple[float, float], h: floa
 def _dominant_floor_height(heights: np.ndarray, areas: np.ndarray) -> float:
     """Height of the floor level with the largest area (0.1 m bins, area-weighted mean within the best bin)."""
     bins = np.floor(heights / 0.1).astype(np.int64)
-    uniq, inv = np.unique(bins, return_inverse=True)
+    _, inv = np.unique(bins, return_inverse=True)
     total = np.bincount(inv, weights=areas)
     best = int(np.argmax(total))
     sel = inv == best
