@@ -154,22 +154,27 @@ def resume_or_start(
 
     With ``resume`` and an existing ``last_path`` returns ``(state, None)``; its config must equal ``config``
     apart from the dotted names in ``ignore``, and its entries named in ``identity`` (e.g. the policy stage) must
-    equal those values, else ``error`` names the file and the first differences. Otherwise returns ``(None,
+    equal those values, else ``error`` names the file and the first differences (a field the stored config lacks,
+    written before the field existed, reads as its default). Otherwise returns ``(None,
     init_state)``: ``init`` (or None) read with ``read``, whose ``init_section`` of the config (the network:
     'vo' or 'policy') must equal ``config``'s."""
     if resume and last_path.exists():
         state = read(last_path)
         diffs = [f"{key}: {state.get(key)!r} in the checkpoint, {value!r} now"
                  for key, value in (identity or {}).items() if state.get(key) != value]
-        diffs += config_differences(state["config"], config, ignore)
+        found = config_differences(checkpoint_config(state, last_path, error).to_dict(), config, ignore)
+        # The preset's name and the network's shape first: they are what a user most needs to see.
+        found.sort(key=lambda d: not d.startswith(("name:", f"{init_section}.")))
+        diffs += found
         if diffs:
-            raise error(f"{last_path}: written by another configuration ({'; '.join(diffs[:4])}"
-                        f"{'; ...' if len(diffs) > 4 else ''}); resume with its config or use another out_dir")
+            more = f"; and {len(diffs) - 5} more" if len(diffs) > 5 else ""
+            raise error(f"{last_path}: written by another configuration ({'; '.join(diffs[:5])}{more}); resume "
+                        "with its config or use another out_dir")
         return state, None
     if init is None:
         return None, None
     init_state = read(init)
-    diffs = config_differences(init_state["config"].get(init_section, {}), config[init_section])
+    diffs = config_differences(checkpoint_config(init_state, init, error).to_dict()[init_section], config[init_section])
     if diffs:
         raise error(f"{init}: its {init_what} differs ({'; '.join(diffs[:4])})")
     return None, init_state

@@ -276,12 +276,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_policy_train(args: argparse.Namespace) -> int:
-    from mapless.policy.train import train_policy
+    from mapless.policy.train import check_policy_run, train_policy
     from mapless.task.episodes import generate_split_episodes, load_episodes, save_episodes
 
     config = _config(args)
     if args.steps is not None:  # the budget of the stage being trained
         config = replace(config, policy_train=replace(config.policy_train, **{f"{args.stage}_steps": args.steps}))
+    check_policy_run(config, args.stage, args.out, resume=not args.restart, init=args.init)
     path = Path(args.episodes_file) if args.episodes_file else None
     if path is not None and path.exists():
         episodes = load_episodes(path)
@@ -541,6 +542,9 @@ COMMANDS = [
         config_arg("--lr", "policy_train.lr", "PPO Adam learning rate (default: habitat's 2.5e-4)",
                    type=positive_float),
         config_arg("--seed", "policy_train.seed", "training seed (default: the preset's)", type=non_negative_int),
+        config_arg("--goal-noise-fraction", "policy_train.goal_noise_fraction",
+                   "share of episodes whose goal is tracked with a noisy egomotion (robustness to odometry error; "
+                   "default 0: true egomotion, the paper's policy)", type=unit_float),
     ], cmd_policy_train),
     Command(("policy", "curves"), "learning curves (Success, SPL, collisions vs env steps) from training logs", [
         arg("logs", nargs="+", help="log.jsonl files of 'mapless policy train', stages in order"),

@@ -496,12 +496,27 @@ class PolicyTrainConfig:
     torch_threads: int = 0
     """Intra-op threads of the trainer process (0 keeps torch's default). On a small CPU whose cores also run the
     env workers, 1 avoids oversubscription (measured 5x faster PPO updates on 2 busy cores)."""
+    goal_noise_fraction: float = 0.0
+    """Fraction of training episodes whose tracked goal is moved by a noisy egomotion (each motion step's true
+    egomotion plus Gaussian noise of ``goal_noise_sd``), so the policy learns to live with odometry error; 0 trains
+    on true egomotion only (the paper's policy). The env, the reward and the metrics stay exact."""
+    goal_noise_sd: tuple[float, float, float] = (0.03, 0.03, 0.02)
+    """Per-step standard deviations of the added noise: lateral x (m), forward z (m), yaw (rad). The default is
+    about the paper-style learned VO's per-step error (``mapless vo eval``: 3-4 cm, 1-2 crad mean absolute)."""
+    update_threads: int = 0
+    """Intra-op threads of the gradient step (the env workers are idle then); 0 keeps ``torch_threads``. The rollout
+    goes back to ``torch_threads``. Thread counts change float summation order, not the maths."""
     seed: int = 0
     """Base seed: model init, environment seeds (+ rank) and action sampling."""
 
     def __post_init__(self) -> None:
-        if self.torch_threads < 0:
-            raise ValueError(f"policy torch_threads={self.torch_threads} must be >= 0")
+        if not 0.0 <= self.goal_noise_fraction <= 1.0:
+            raise ValueError(f"policy goal_noise_fraction={self.goal_noise_fraction} must be in [0, 1]")
+        if len(self.goal_noise_sd) != 3 or min(self.goal_noise_sd) < 0:
+            raise ValueError(f"policy goal_noise_sd={self.goal_noise_sd} must be 3 values >= 0 (x m, z m, yaw rad)")
+        if self.torch_threads < 0 or self.update_threads < 0:
+            raise ValueError(f"policy torch_threads={self.torch_threads} and update_threads={self.update_threads} "
+                             "must be >= 0")
         if min(self.num_envs, self.envs_per_worker, self.rollout_steps, self.ppo_epochs, self.num_mini_batches,
                self.il_epochs, self.il_buffer_rollouts, self.checkpoint_every, self.log_every,
                self.train_episodes) < 1:

@@ -339,6 +339,27 @@ def test_gt_policy_needs_a_valid_checkpoint_of_the_same_preset(tmp_path, capsys)
     assert_one_error_line(capsys, str(bad))
 
 
+def test_policy_train_refuses_another_networks_checkpoint_before_generating_episodes(tmp_path, capsys):
+    import torch
+
+    from mapless.config import TINY
+    from mapless.policy.model import CHECKPOINT_FORMAT, build_policy
+
+    out = tmp_path / "ppo"
+    out.mkdir()
+    torch.save({"format": CHECKPOINT_FORMAT, "model": build_policy(TINY).state_dict(), "optimizer": {},
+                "config": TINY.to_dict(), "stage": "ppo", "update": 3, "env_steps": 96, "rng": [], "world_size": 1},
+               out / "last.pt")
+    before = (out / "last.pt").read_bytes()
+    episodes = tmp_path / "train.json.gz"
+    assert main(["policy", "train", "--preset", "cpu", "--stage", "ppo", "--out", str(out),
+                 "--episodes-file", str(episodes)]) == 2
+    assert_one_error_line(capsys, str(out / "last.pt"), "another configuration", "name: 'tiny' in the checkpoint",
+                          "policy.hidden_size: 32 in the checkpoint, 256 now", "more")
+    assert not episodes.exists()  # refused before the 10,000 training episodes were generated
+    assert (out / "last.pt").read_bytes() == before
+
+
 @pytest.mark.slow
 def test_policy_train_refuses_a_checkpoint_of_another_preset(tmp_path, capsys):
     out = tmp_path / "bc"

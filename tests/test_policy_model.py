@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from mapless.config import CPU, PAPER, TINY, PolicyModelConfig
-from mapless.policy.model import PolicyNet, encode_goal, preprocess
+from mapless.policy.model import PolicyNet, area_resize, area_weights, encode_goal, preprocess
 from mapless.policy.model import build_policy
 
 
@@ -37,6 +37,16 @@ def test_preprocess_matches_resize_crop_pool_by_hand():
     expected = F.avg_pool2d(resized[:, :, :, 3:11], 2)
     assert out.shape == (2, 1, 4, 4)
     torch.testing.assert_close(out, expected)
+
+
+@pytest.mark.parametrize("size_in, size_out", [((90, 160), (64, 113)), ((360, 640), (256, 455)), ((64, 64), (32, 32)),
+                                               ((7, 5), (3, 4)), ((9, 16), (8, 14)), ((5, 5), (5, 5))])
+def test_area_resize_equals_adaptive_average_pooling(size_in, size_out):
+    x = torch.rand(3, 2, *size_in, generator=torch.Generator().manual_seed(0))
+    expected = F.interpolate(x, size=size_out, mode="area")
+    torch.testing.assert_close(area_resize(x, size_out), expected, rtol=0, atol=1e-6)
+    rows = area_weights(size_in[0], size_out[0])
+    torch.testing.assert_close(rows.sum(1), torch.ones(size_out[0]))  # each output a mean of its window
 
 
 def test_rgbd_preprocess_scales_rgb_and_puts_depth_last():

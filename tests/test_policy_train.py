@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import socket
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -20,6 +21,7 @@ from torch.nn.parallel import DistributedDataParallel
 from mapless.config import CPU, TINY
 from mapless.distributed import setup_distributed
 from mapless.policy import train as policy_train
+from mapless.policy.goal import GoalTracker
 from mapless.policy.model import PolicyCheckpointError, build_policy, load_policy_checkpoint, read_policy_checkpoint
 from mapless.policy.train import (
     Preemption,
@@ -303,3 +305,87 @@ def test_ppo_resumed_with_linear_lr_decay_runs_each_update_at_the_decayed_rate(t
     state = read_policy_checkpoint(tmp_path / "last.pt")
     assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(lr * (1 - 128 / 160))
     assert state["config"]["policy_train"]["linear_lr_decay"] is True
+
+
+class _NoEnvs:
+    num_envs = 1
+
+
+def _noise_collector(fraction: float, sd: tuple[float, float, float], seed: int = 0) -> policy_train.Collector:
+    config = replace(TINY, policy_train=replace(TINY.policy_train, goal_noise_fraction=fraction, goal_noise_sd=sd))
+    collector = policy_train.Collector(_NoEnvs(), build_policy(TINY), config, torch.device("cpu"),
+                                       torch.Generator().manual_seed(seed))
+    collector.goals = GoalTracker(1)
+    collector.noisy = np.zeros(1, dtype=bool)
+    return collector
+
+
+def test_goal_noise_off_draws_nothing_and_tracks_the_true_egomotion():
+    collector = _noise_collector(0.0, (0.1, 0.1, 0.1))
+    state = collector.generator.get_state()
+    clean = GoalTracker(1)
+    ego = np.array([0.01, 0.0, -0.25, 0.05])
+    for tracker in (collector.goals, clean):
+        tracker.start(0, np.array([4.0, 0.3]))
+    collector._start_goal(0, np.array([4.0, 0.3]))
+    for _ in range(10):
+        collector._move_goal(0, ego)
+        clean.move(0, ego)
+    assert torch.equal(collector.generator.get_state(), state)  # the noise-free sampling stream is untouched
+    np.testing.assert_array_equal(collector.goals.goal_xz, clean.goal_xz)
+
+
+def test_goal_noise_picks_its_share_of_episodes_and_adds_noise_of_its_sd():
+    collector = _noise_collector(0.3, (0.03, 0.02, 0.01))
+    picked = []
+    for _ in range(4000):
+        collector._start_goal(0, np.array([2.0, 0.0]))
+        picked.append(bool(collector.noisy[0]))
+    share = np.mean(picked)
+    assert abs(share - 0.3) < 4 * np.sqrt(0.3 * 0.7 / 4000)
+
+    collector = _noise_collector(1.0, (0.03, 0.02, 0.01))
+    errors = []
+    for _ in range(3000):  # one step from a goal at the origin: the goal moves by -(dx, dz) of the noisy motion
+        collector._start_goal(0, np.array([0.0, 0.0]))
+        collector._move_goal(0, np.zeros(4))
+        errors.append(-collector.goals.goal_xz[0])
+    errors = np.array(errors)
+    np.testing.assert_allclose(errors.std(0), [0.03, 0.02], rtol=0.06)
+    assert np.all(np.abs(errors.mean(0)) < 4 * np.array([0.03, 0.02]) / np.sqrt(3000))
+
+    collector = _noise_collector(1.0, (0.0, 0.0, 0.01))  # yaw noise alone turns a goal 5 m ahead
+    turns = []
+    for _ in range(3000):
+        collector._start_goal(0, np.array([5.0, 0.0]))
+        collector._move_goal(0, np.zeros(4))
+        turns.append(collector.goals.polar()[0, 1])
+    assert abs(np.std(turns) - 0.01) < 0.06 * 0.01
+
+
+def test_recent_stats_report_the_noisy_episodes_apart():
+    recent = [{"success": 1.0, "spl": 0.8, "collisions": 0, "noisy_goal": False},
+              {"success": 0.0, "spl": 0.0, "collisions": 4, "noisy_goal": True},
+              {"success": 1.0, "spl": 0.5, "collisions": 2, "noisy_goal": True},
+              {"success": 1.0, "spl": 0.9, "collisions": 0, "noisy_goal": False}]
+    stats = policy_train._recent_stats(deque(recent))
+    assert stats["episodes"] == 4 and stats["spl"] == pytest.approx(0.55) and stats["collisions"] == 1.5
+    assert stats["noisy_goal"] == 0.5 and stats["noisy_spl"] == pytest.approx(0.25)
+    assert "noisy_spl" not in policy_train._recent_stats(deque(r | {"noisy_goal": False} for r in recent))
+
+
+def test_a_resume_reads_fields_its_checkpoint_predates_as_their_defaults(tmp_path):
+    config = replace(TINY, policy_train=replace(TINY.policy_train, ppo_steps=10_000))
+    model = build_policy(config)
+    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": model.state_dict(), "optimizer": {},
+             "config": config.to_dict(), "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
+    del state["config"]["policy_train"]["goal_noise_fraction"]  # written before the field existed
+    torch.save(state, tmp_path / "last.pt")
+    resumed, _ = policy_train.check_policy_run(config, "ppo", tmp_path)
+    assert resumed is not None
+    noisy = replace(config, policy_train=replace(config.policy_train, goal_noise_fraction=0.5))
+    with pytest.raises(PolicyCheckpointError, match=r"last.pt.*goal_noise_fraction: 0.0 in the checkpoint, 0.5 now"):
+        policy_train.check_policy_run(noisy, "ppo", tmp_path)
+    wider = replace(config, policy=replace(config.policy, rnn_hidden=64), name="other")
+    with pytest.raises(PolicyCheckpointError, match=r"last.pt.*name: .tiny. in the checkpoint.*policy.rnn_hidden: 32 in the checkpoint, 64 now"):
+        policy_train.check_policy_run(wider, "ppo", tmp_path)

@@ -21,6 +21,7 @@ import platform
 import statistics
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -35,9 +36,12 @@ from mapless.task.episodes import generate_split_episodes
 from mapless.task.vector_env import VectorPointNavEnv
 
 
-def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progress: bool = False) -> dict[str, Any]:
-    """Env steps/s of the PPO loop and of the bare vector env for ``preset``; see the module docstring."""
+def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progress: bool = False,
+              overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Env steps/s of the PPO loop and of the bare vector env for ``preset``; see the module docstring.
+    ``overrides``: ``PolicyTrainConfig`` fields to change (e.g. ``{"num_envs": 12, "envs_per_worker": 6}``)."""
     config = get_preset(preset)
+    config = replace(config, policy_train=replace(config.policy_train, **dict(overrides or {})))
     tc = config.policy_train
     episodes = generate_split_episodes("train", max(2 * tc.num_envs, 20), config)
     shards = [episodes[i::tc.num_envs] for i in range(tc.num_envs)]
@@ -79,6 +83,8 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
         "ppo_updates": ppo_rates,
         "ppo_collect_s_median": statistics.median(collect_s),
         "ppo_update_s_median": statistics.median(update_s),
+        "update_threads": tc.update_threads or tc.torch_threads,
+        "overrides": dict(overrides or {}),
         "ratio": ppo_median / env_median,
         "target_ratio": 0.5,
         "torch_threads": torch.get_num_threads(),

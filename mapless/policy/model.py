@@ -16,6 +16,7 @@ over the steps (``tests/test_policy_model.py``).
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,7 @@ def preprocess(depth: torch.Tensor, config: PolicyModelConfig, rgb: torch.Tensor
     scale = config.resize_shortest_edge / min(h, w)
     size = (int(h * scale), int(w * scale))
     if size != (h, w):
-        x = F.interpolate(x, size=size, mode="area")
+        x = area_resize(x, size)
     if config.center_crop is not None:
         ch, cw = min(config.center_crop[0], size[0]), min(config.center_crop[1], size[1])
         top, left = size[0] // 2 - ch // 2, size[1] // 2 - cw // 2
@@ -66,6 +67,26 @@ def preprocess(depth: torch.Tensor, config: PolicyModelConfig, rgb: torch.Tensor
     if config.avg_pool > 1:
         x = F.avg_pool2d(x, config.avg_pool)
     return x.contiguous()
+
+
+@functools.lru_cache(maxsize=16)
+def area_weights(n_in: int, n_out: int) -> torch.Tensor:
+    """(n_out, n_in) float32 matrix of ``F.interpolate(mode='area')`` (adaptive average pooling) along one axis:
+    output i is the mean of inputs floor(i * n_in / n_out) .. ceil((i + 1) * n_in / n_out) - 1."""
+    weights = torch.zeros(n_out, n_in)
+    for i in range(n_out):
+        lo, hi = (i * n_in) // n_out, -((-(i + 1) * n_in) // n_out)
+        weights[i, lo:hi] = 1.0 / (hi - lo)
+    return weights
+
+
+def area_resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``F.interpolate(x, size, mode='area')`` for (B, C, H, W) float32 as two matrix products (the window means
+    are separable): equal to float32 rounding and ~10x faster on 160x90 frames (adaptive pooling's kernel is slow
+    for non-integer ratios)."""
+    rows = area_weights(x.shape[-2], size[0])
+    cols = area_weights(x.shape[-1], size[1])
+    return torch.matmul(torch.matmul(rows, x), cols.t())
 
 
 def encode_goal(goal: torch.Tensor) -> torch.Tensor:

@@ -75,8 +75,8 @@ STAGES = ("bc", "dagger", "ppo")
 """Training stages, in order: behaviour cloning, DAgger, PPO."""
 
 RESUMABLE_FIELDS = ("bc_steps", "dagger_steps", "ppo_steps", "checkpoint_every", "log_every", "train_episodes",
-                    "linear_lr_decay")
-"""``PolicyTrainConfig`` fields a resume may change (budgets, reporting, and switching the PPO lr decay on)."""
+                    "linear_lr_decay", "torch_threads", "update_threads")
+"""``PolicyTrainConfig`` fields a resume may change (budgets, reporting, switching the PPO lr decay on, threads)."""
 
 @dataclass
 class Rollout:
@@ -135,8 +135,9 @@ class Collector:
         obs, infos = self.envs.reset(seed=seed)
         n = self.num_envs
         self.goals = GoalTracker(n)
+        self.noisy = np.zeros(n, dtype=bool)
         for i, pointgoal in enumerate(obs["pointgoal"]):
-            self.goals.start(i, pointgoal)
+            self._start_goal(i, pointgoal)
         self.prev_action = torch.full((n,), -1, dtype=torch.long)
         self.masks = torch.zeros(n)
         self.state = self.model.initial_state(n, self.device)
@@ -149,6 +150,23 @@ class Collector:
 
     def _goal(self) -> torch.Tensor:
         return torch.from_numpy(self.goals.polar())
+
+    def _start_goal(self, index: int, pointgoal: np.ndarray) -> None:
+        """A new episode of env ``index``: its goal, and whether odometry noise moves it (``goal_noise_fraction``;
+        nothing is drawn when that is 0, so the sampling stream is the noise-free one)."""
+        self.goals.start(index, pointgoal)
+        fraction = self.config.policy_train.goal_noise_fraction
+        if fraction > 0:
+            self.noisy[index] = float(torch.rand((), generator=self.generator)) < fraction
+
+    def _move_goal(self, index: int, egomotion: np.ndarray) -> None:
+        """Env ``index`` moved by the true ``egomotion`` (dx, dy, dz, dyaw); a noisy episode's goal moves by it
+        plus Gaussian (x, z, yaw) noise of ``goal_noise_sd``."""
+        if self.noisy[index]:
+            noise = torch.randn(3, generator=self.generator, dtype=torch.float64).numpy()
+            noise *= np.asarray(self.config.policy_train.goal_noise_sd)
+            egomotion = np.asarray(egomotion, dtype=np.float64) + np.array([noise[0], 0.0, noise[1], noise[2]])
+        self.goals.move(index, egomotion)
 
     @staticmethod
     def _expert(infos: list[dict[str, Any]]) -> torch.Tensor:
@@ -185,10 +203,10 @@ class Collector:
                 rec[key].append(value)
             for i, info in enumerate(infos):
                 if dones[i]:
-                    finished.append(info["final_info"])
-                    self.goals.start(i, obs["pointgoal"][i])
+                    finished.append({**info["final_info"], "noisy_goal": bool(self.noisy[i])})
+                    self._start_goal(i, obs["pointgoal"][i])
                 else:
-                    self.goals.move(i, info["egomotion"])
+                    self._move_goal(i, info["egomotion"])
             self.prev_action = executed
             self.masks = (~dones).float()
             self.expert = self._expert(infos)
@@ -329,17 +347,25 @@ class _PolicyRun:
             save_checkpoint(self.last_path, ckpt)
 
 
+def check_policy_run(config: Config, stage: str, out_dir: str | Path, *, resume: bool = True,
+                     init: str | Path | None = None) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """The checks ``train_policy`` runs first, alone: ``out_dir/last.pt`` (when resuming) must be a policy checkpoint
+    of this stage and config (apart from ``RESUMABLE_FIELDS``), ``init`` one of the same network, else
+    PolicyCheckpointError naming the file and the differing fields. Returns (resumed state, init state), either
+    None. The CLI calls it before it spends minutes generating training episodes."""
+    ignore = [f"policy_train.{name}" for name in RESUMABLE_FIELDS] + ["vo", "vo_train", "vo_data", "odometry"]
+    return resume_or_start(Path(out_dir) / "last.pt", read_policy_checkpoint, config.to_dict(), ignore,
+                           resume=resume, init=init, init_section="policy", init_what="policy network",
+                           error=PolicyCheckpointError, identity={"stage": stage})
+
+
 def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo, *, resume: bool,
                       init: str | Path | None) -> tuple[_PolicyRun, bool]:
     """Build (or restore from ``out_dir/last.pt``) the run; returns it and whether it resumed. Every check runs
     before anything is written."""
     tc, last_path = config.policy_train, out_dir / "last.pt"
-    ignore = [f"policy_train.{name}" for name in RESUMABLE_FIELDS] + ["vo", "vo_train", "vo_data", "odometry"]
-    state, init_state = resume_or_start(last_path, read_policy_checkpoint, config.to_dict(), ignore, resume=resume,
-                                        init=init, init_section="policy", init_what="policy network",
-                                        error=PolicyCheckpointError, identity={"stage": stage})
-    if tc.torch_threads:
-        torch.set_num_threads(tc.torch_threads)
+    state, init_state = check_policy_run(config, stage, out_dir, resume=resume, init=init)
+    _use_threads(tc.torch_threads)
     seed_everything(tc.seed + info.rank)
     generator = torch.Generator().manual_seed(tc.seed + info.rank)
     model = build_policy(config).to(info.device)
@@ -358,6 +384,12 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main)
     return _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
                       env_steps), state is not None
+
+
+def _use_threads(threads: int) -> None:
+    """Set torch's intra-op threads to ``threads`` (0: leave them)."""
+    if threads and torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
 
 
 def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor,
@@ -457,6 +489,7 @@ def train_policy(
                 group["lr"] = lr
             preemption = Preemption(store, run.update, info.world_size, tc) if store is not None else None
             run.model.eval()
+            _use_threads(tc.torch_threads)
             rollout, finished = collector.collect(tc.rollout_steps, beta, stop_early=preemption)
             if preemption is not None:
                 preemption.finished()
@@ -464,6 +497,7 @@ def train_policy(
             advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_value,
                                               tc.gamma, tc.gae_lambda)
             recent.extend(finished)
+            _use_threads(tc.update_threads or tc.torch_threads)
             stats = _learn(run, rollout, advantages, returns, buffer)
             steps_all = int(mean_over_ranks(torch.tensor(float(rollout.steps * tc.num_envs)), info.world_size)
                             * info.world_size)
@@ -502,7 +536,12 @@ def _recent_stats(recent: deque[dict[str, Any]]) -> dict[str, float]:
     def mean(key: str) -> float:
         return float(np.mean([f[key] for f in recent])) if recent else math.nan
 
-    return {"episodes": len(recent), "success": mean("success"), "spl": mean("spl"), "collisions": mean("collisions")}
+    stats = {"episodes": len(recent), "success": mean("success"), "spl": mean("spl"),
+             "collisions": mean("collisions")}
+    noisy = [f for f in recent if f.get("noisy_goal")]
+    if noisy:  # with goal_noise_fraction > 0: the share and the SPL of the episodes tracked with noise
+        stats.update(noisy_goal=len(noisy) / len(recent), noisy_spl=float(np.mean([f["spl"] for f in noisy])))
+    return stats
 
 
 def _log_update(run: _PolicyRun, last: dict[str, float], bar: tqdm) -> None:
