@@ -8,6 +8,7 @@ destination is left as it was.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -20,6 +21,22 @@ TEMP_PREFIX = ".mapless-tmp-"
 can be deleted."""
 
 
+@functools.cache
+def _umask_mode() -> int:
+    """The permissions a plain ``open()`` would give a new file (0o666 less the process's umask, read once: reading
+    it means setting it); ``mkstemp`` alone gives 0o600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _temporary(path: Path) -> tuple[int, Path]:
+    """A unique temporary file next to ``path`` (same suffix), with the permissions of an ordinary new file."""
+    fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.stem}-", suffix=path.suffix, dir=path.parent)
+    os.fchmod(fd, _umask_mode())
+    return fd, Path(tmp_name)
+
+
 @contextmanager
 def atomic_file(path: str | Path, mode: str = "wb", *, encoding: str | None = None) -> Iterator[IO]:
     """Open a temporary file next to ``path`` for writing; on a clean exit it is fsynced and renamed to ``path``,
@@ -28,8 +45,7 @@ def atomic_file(path: str | Path, mode: str = "wb", *, encoding: str | None = No
     if mode not in ("wb", "w"):
         raise ValueError(f"atomic_file mode must be 'wb' or 'w', got {mode!r}")
     path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.stem}-", suffix=path.suffix, dir=path.parent)
-    tmp = Path(tmp_name)
+    fd, tmp = _temporary(path)
     try:
         with os.fdopen(fd, mode, encoding=(encoding or "utf-8") if mode == "w" else None) as f:
             yield f
@@ -58,9 +74,8 @@ def atomic_save(path: str | Path, save: Callable[[Path], None]) -> None:
     ``matplotlib.Figure.savefig`` or ``PIL.Image.save``): ``save`` gets a unique temporary path with ``path``'s
     suffix, which is then fsynced and renamed over ``path``; on error it is removed."""
     path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.stem}-", suffix=path.suffix, dir=path.parent)
+    fd, tmp = _temporary(path)
     os.close(fd)
-    tmp = Path(tmp_name)
     try:
         save(tmp)
         with open(tmp, "rb") as f:

@@ -69,3 +69,9 @@ def test_check_writable_names_the_path_and_the_problem(tmp_path):
         check_writable(tmp_path / "afile" / "out.json")
     check_writable(tmp_path / "new" / "out.json")  # creates the folder
     assert (tmp_path / "new").is_dir() and not list((tmp_path / "new").iterdir())
+
+
+def test_written_files_get_the_permissions_of_an_ordinary_new_file(tmp_path):
+    atomic_write_text(tmp_path / "result.json", "{}")
+    open(tmp_path / "plain.json", "w").close()
+    assert (tmp_path / "result.json").stat().st_mode & 0o777 == (tmp_path / "plain.json").stat().st_mode & 0o777

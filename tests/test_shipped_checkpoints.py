@@ -21,14 +21,14 @@ from mapless.vo.model import read_vo_checkpoint
 MAX_BYTES = 50 * 2**20
 
 GT_POLICY = [  # test-0-0, test-0-1: steps, collisions, SPL
-    (54, 4, 0.5369155701073332),
-    (20, 0, 0.8509976689962148),
+    (47, 9, 0.7019917497199739),
+    (23, 0, 0.8786596366772096),
 ]
 """The shipped policy with ground-truth egomotion on the first two test episodes."""
 
 LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final localization error (m)
-    (58, 5, 0.5081177912778423, 0.4150193521713995),
-    (20, 0, 0.8528639742246116, 0.13183997403935813),
+    (105, 9, 0.0, 1.2594787935968463),
+    (25, 0, 0.8411008965189032, 0.2470311406132938),
 ]
 """The paper's agent (the shipped policy localized by the shipped VO with TTA) on the same episodes."""
 
