@@ -461,7 +461,7 @@ def cmd_policy_curves(args: argparse.Namespace) -> int:
     from mapless.eval.curves import plot_learning_curves
 
     _check_output(args.out)
-    summary = plot_learning_curves(args.logs, args.out)
+    summary = plot_learning_curves(args.logs, args.out, start_steps=args.start_steps, until=args.until)
     print(f"mapless policy curves: {len(args.logs)} training logs -> {args.out}", file=sys.stderr)
     _print_json(summary)
     return 0
@@ -549,6 +549,10 @@ COMMANDS = [
     Command(("policy", "curves"), "learning curves (Success, SPL, collisions vs env steps) from training logs", [
         arg("logs", nargs="+", help="log.jsonl files of 'mapless policy train', stages in order"),
         arg("--out", default="outputs/policy/learning_curves.png", help="output PNG"),
+        arg("--start-steps", type=non_negative_int, default=0,
+            help="env steps the first log's --init policy had already trained (x axis offset)"),
+        arg("--until", type=positive_int, default=None,
+            help="end the last log at this many of its env steps (where a shipped checkpoint was taken)"),
     ], cmd_policy_curves),
     Command(("policy", "export"), "write a weights-only copy of a policy checkpoint (to ship)", EXPORT,
             cmd_policy_export),

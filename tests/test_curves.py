@@ -32,6 +32,12 @@ def test_two_stages_are_drawn_in_order_and_their_last_values_reported(tmp_path, 
     assert summary["logs"][0]["spl"] == pytest.approx(0.22) and summary["logs"][1]["collisions"] == 9.0
 
 
+def test_until_ends_the_last_log_where_the_shipped_checkpoint_was_taken(tmp_path):
+    ppo = _log(tmp_path / "ppo" / "log.jsonl", "ppo", [384, 768, 1152, 1536], 0.4)
+    summary = plot_learning_curves([ppo], tmp_path / "c.png", start_steps=1_000_000, until=800)
+    assert summary["logs"][0]["env_steps"] == 768 and summary["logs"][0]["spl"] == pytest.approx(0.41)
+
+
 def test_a_file_without_updates_or_with_a_bad_line_is_one_error_naming_it(tmp_path):
     empty = tmp_path / "empty.jsonl"
     empty.write_text(json.dumps({"event": "start"}) + "\n")

@@ -11,6 +11,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 
 from mapless.atomic import atomic_save  # noqa: E402
 from mapless.errors import MaplessError  # noqa: E402
@@ -41,15 +42,25 @@ def read_updates(path: str | Path) -> list[dict[str, Any]]:
     return updates
 
 
-def plot_learning_curves(logs: list[str | Path], out: str | Path, *, labels: list[str] | None = None) -> dict:
+def _steps_label(steps: float, _position: int) -> str:
+    """Axis label of an env-step count: 384k, 1.75M."""
+    return f"{steps / 1e6:.2f}M" if abs(steps) >= 1e6 else f"{steps / 1e3:.0f}k" if abs(steps) >= 1e3 else f"{steps:.0f}"
+
+
+def plot_learning_curves(logs: list[str | Path], out: str | Path, *, labels: list[str] | None = None,
+                         start_steps: int = 0, until: int | None = None) -> dict:
     """Draw each log's rolling (last 100 episodes) Success, SPL and collisions per episode against cumulative env
     steps to the PNG ``out``; logs after the first continue from where the previous one ended (the stages of one
-    policy, in order). Returns the final values of each curve per log."""
+    policy, in order). ``start_steps``: env steps the first log's policy had already trained (its ``--init``);
+    ``until``: drop the last log's updates after this many of its own env steps (where a shipped checkpoint was
+    taken). Returns the final values of each curve per log."""
     labels = labels or [Path(p).parent.name for p in logs]
     fig, axes = plt.subplots(len(CURVES), 1, figsize=(8, 7.5), sharex=True)
-    offset, summary = 0, []
-    for path, label in zip(logs, labels):
+    offset, summary = start_steps, []
+    for number, (path, label) in enumerate(zip(logs, labels), 1):
         updates = read_updates(path)
+        if until is not None and number == len(logs):
+            updates = [u for u in updates if u["env_steps"] <= until] or updates[:1]
         start = updates[0]["env_steps"] - (updates[1]["env_steps"] - updates[0]["env_steps"] if len(updates) > 1
                                             else 0)
         steps = [offset + u["env_steps"] - start for u in updates]
@@ -67,7 +78,9 @@ def plot_learning_curves(logs: list[str | Path], out: str | Path, *, labels: lis
     axes[0].legend(fontsize=8, loc="lower right")
     axes[1].set_ylim(0, 1)
     axes[0].set_ylim(0, 1.02)
-    axes[-1].set_xlabel("environment steps (all stages, in order)")
+    axes[-1].xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(_steps_label))
+    axes[-1].set_xlabel("environment steps (all stages, in order)" if not start_steps else
+                        f"environment steps (the first log continues a policy trained {start_steps:,} steps)")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
