@@ -112,6 +112,8 @@ EPISODES = [
     arg("--episodes", type=positive_int, default=None, help="number of episodes (default: 200, or all of the file)"),
     arg("--episodes-file", default=None, help="Habitat PointNav .json.gz instead of a procedural split"),
     arg("--scenes-dir", default=None, help="root that mesh scene ids in the episodes file are relative to"),
+    arg("--allow-outside-scenes-dir", action="store_true",
+        help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
     arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
 ]
 MESH = [arg("--floor-y", type=float, default=None, help="floor height for meshes (default: the largest floor)"),
@@ -150,8 +152,9 @@ def _episodes(args: argparse.Namespace, config: Config) -> tuple[list, str, str 
     from mapless.task.episodes import generate_split_episodes, load_episodes
 
     if args.episodes_file:
-        episodes = load_episodes(args.episodes_file)
-        return episodes[: args.episodes] if args.episodes else episodes, str(args.episodes_file), None
+        episodes = load_episodes(args.episodes_file, limit=args.episodes,
+                                 allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
+        return episodes, str(args.episodes_file), None
     count = args.episodes if args.episodes is not None else 200
     episodes = generate_split_episodes(args.split, count, config, family=args.family, seed=args.episode_seed)
     return episodes, f"procedural {args.family} {args.split}", args.family
@@ -284,7 +287,7 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
         config = replace(config, policy_train=replace(config.policy_train, **{f"{args.stage}_steps": args.steps}))
     path = Path(args.episodes_file) if args.episodes_file else None
     if path is not None and path.exists():
-        episodes = load_episodes(path)
+        episodes = load_episodes(path, allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
     else:
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
@@ -394,13 +397,17 @@ def cmd_scenes_generate(args: argparse.Namespace) -> int:
 def cmd_episodes_generate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mapless.scenes.catalog import load_scene
+    from mapless.scenes.catalog import load_scene, outside_scenes_dir
     from mapless.task.episodes import generate_scene_episodes, generate_split_episodes, save_episodes
 
     config = _config(args)
     _check_output(args.out)
     if args.scene:
-        scene = load_scene(args.scene, config, floor_y=args.floor_y, z_up=args.z_up)
+        scene = load_scene(args.scene, config, scenes_dir=args.scenes_dir, floor_y=args.floor_y, z_up=args.z_up)
+        why = outside_scenes_dir(args.scene)
+        if why is not None:
+            print(f"mapless episodes generate: the scene id {args.scene!r} {why}; reading these episodes needs "
+                  "--allow-outside-scenes-dir (or give --scenes-dir and --scene relative to it)", file=sys.stderr)
         episodes = generate_scene_episodes(scene, args.count, config.episodes, config.navgrid.island_radius_min_m,
                                            np.random.default_rng(args.episode_seed))
     else:
@@ -525,6 +532,8 @@ COMMANDS = [
         arg("--episodes-file", default=None,
             help="training episodes .json.gz (read if it exists, else generated and written there)"),
         arg("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file"),
+        arg("--allow-outside-scenes-dir", action="store_true",
+            help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
         arg("--max-updates", type=positive_int, default=None, help="stop (checkpointed) after this many updates"),
         config_arg("--checkpoint-every", "policy_train.checkpoint_every", "updates between checkpoints",
                    type=positive_int),
@@ -558,7 +567,9 @@ COMMANDS = [
     ], cmd_scenes_generate),
     Command(("episodes", "generate"), "write Habitat-format episodes for a split or a mesh scene", [
         PRESET, SPLIT, FAMILY, *MESH,
-        arg("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split"),
+        arg("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split; written as "
+            "the episodes' scene_id, so give it relative to --scenes-dir as Habitat's are"),
+        arg("--scenes-dir", default=None, help="root that --scene is relative to"),
         arg("--count", type=positive_int, default=100, help="episodes (default: 100)"),
         arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
         arg("--out", required=True, help="output .json.gz"),

@@ -139,14 +139,32 @@ def test_episodes_generate_on_a_mesh_scene_then_eval(tmp_path, capsys):
     scenes.mkdir()
     assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(scenes)]) == 0
     glb = strict_json(capsys.readouterr().out)["scenes"][0]
-    eps = tmp_path / "mesh.json.gz"
-    assert main(["episodes", "generate", "--preset", "tiny", "--scene", glb, "--count", "2", "--out", str(eps)]) == 0
+    name = Path(glb).name
+    eps = tmp_path / "mesh.json.gz"  # Habitat's layout: scene ids relative to the scenes folder
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", name, "--scenes-dir", str(scenes),
+                 "--count", "2", "--out", str(eps)]) == 0
+    capsys.readouterr()
     out = tmp_path / "r.json"
     assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(eps),
-                 "--json", str(out)]) == 0
+                 "--scenes-dir", str(scenes), "--json", str(out)]) == 0
     result = strict_json(out.read_text())
-    assert [e["scene_id"] for e in result["episodes"]] == [glb, glb]
+    assert [e["scene_id"] for e in result["episodes"]] == [name, name]
     assert all(e["success"] == 1.0 for e in result["episodes"])
+
+
+def test_an_absolute_scene_id_is_refused_unless_allowed(tmp_path, capsys):
+    assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(tmp_path)]) == 0
+    glb = strict_json(capsys.readouterr().out)["scenes"][0]
+    eps = tmp_path / "abs.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", glb, "--count", "1", "--out", str(eps)]) == 0
+    assert "--allow-outside-scenes-dir" in capsys.readouterr().err  # said when the file is written
+    out = tmp_path / "r.json"
+    args = ["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(eps), "--json", str(out)]
+    assert main(args) == 2
+    line = assert_one_error_line(capsys, str(eps), repr(glb), "episode '0'", "--allow-outside-scenes-dir")
+    assert "absolute" in line and not out.exists()
+    assert main([*args, "--allow-outside-scenes-dir"]) == 0
+    assert strict_json(out.read_text())["episodes"][0]["success"] == 1.0
 
 
 def test_demo_writes_result_and_figures(tmp_path, capsys):

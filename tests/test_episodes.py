@@ -390,3 +390,105 @@ def test_episodes_for_a_missing_scene_raise_a_mapless_error_naming_the_scene_fil
     with pytest.raises(MaplessError) as err:  # before any episode: the env checks its scene files upfront
         PointNavEnv(TINY, episodes, scenes_dir=tmp_path, sensors=False, source=str(path))
     assert "ghost.glb" in str(err.value) and str(path) in str(err.value)
+
+
+# ------------------------------------------------------------------------- reading only what is needed
+def test_a_limit_reads_the_first_episodes_and_stops_before_later_damage(tmp_path, val_episodes):
+    good = ", ".join(json.dumps(e.to_habitat()) for e in val_episodes[:3])
+    path = tmp_path / "damaged.json.gz"
+    path.write_bytes(gzip.compress(('{"episodes": [' + good + ', {"episode_id": oops').encode()))
+    assert load_episodes(path, limit=3) == val_episodes[:3]
+    with pytest.raises(EpisodeError, match="not valid JSON") as err:
+        load_episodes(path)  # read to the end, the damage is found
+    assert str(path) in str(err.value)
+
+
+def test_a_limit_gives_the_head_of_the_whole_file_across_content_files(tmp_path, val_episodes):
+    full = tmp_path / "full.json.gz"
+    save_episodes(val_episodes, full)
+    for n in (1, 5, len(val_episodes), len(val_episodes) + 10):
+        assert load_episodes(full, limit=n) == val_episodes[:n]
+    split = write_json_gz(tmp_path / "val_mini" / "val_mini.json.gz", {"episodes": []})
+    for k in range(2):
+        write_json_gz(tmp_path / "val_mini" / "content" / f"s{k}.json.gz",
+                      {"episodes": [e.to_habitat() for e in val_episodes[7 * k: 7 * k + 7]]})
+    assert load_episodes(split, limit=9) == val_episodes[:9]
+    with pytest.raises(EpisodeError, match="at least 1"):
+        load_episodes(full, limit=0)
+
+
+@pytest.mark.parametrize("text", ['{"episodes": [1, 2', '{"episodes": [{"a": 1} {"b": 2}]}', '{"episodes": []} []',
+                                  '{"episodes": [{"episode_id": "x", "scene_id": "a\nb"}]}', "", "{'episodes': []}"])
+def test_malformed_json_gives_json_loads_own_error(tmp_path, text):
+    path = tmp_path / "bad.json.gz"
+    path.write_bytes(gzip.compress(text.encode()))
+    with pytest.raises(json.JSONDecodeError) as expected:
+        json.loads(text)
+    with pytest.raises(EpisodeError) as err:
+        load_episodes(path)
+    assert str(err.value) == f"{path}: not valid JSON ({expected.value})"
+
+
+# ------------------------------------------------------------------ scene ids outside the scenes folder
+@pytest.mark.parametrize(("scene_id", "why"), [("/data/scenes/house.glb", "absolute"),
+                                               ("../elsewhere/house.glb", "'..'"),
+                                               ("scenes/../../house.glb", "'..'")])
+def test_a_scene_id_outside_the_scenes_folder_is_refused_unless_allowed(tmp_path, scene_id, why):
+    path = write_json_gz(tmp_path / "out.json.gz", {"episodes": [
+        habitat_episode("in-0", "scenes/house.glb", [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], geodesic=1.0),
+        habitat_episode("out-1", scene_id, [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], geodesic=1.0)]})
+    with pytest.raises(EpisodeError) as err:
+        load_episodes(path)
+    msg = str(err.value)
+    assert str(path) in msg and "'out-1'" in msg and repr(scene_id) in msg and why in msg
+    assert "--allow-outside-scenes-dir" in msg
+    assert [e.scene_id for e in load_episodes(path, allow_outside_scenes_dir=True)] == ["scenes/house.glb", scene_id]
+    assert len(load_episodes(path, limit=1)) == 1  # the episodes before it are not refused
+
+
+def test_relative_scene_ids_inside_the_folder_and_procedural_ids_are_read(tmp_path):
+    ids = ["house.glb", "gibson/Pablo.glb", "a/../b/house.glb", "./house.glb", HOUSE]
+    path = write_json_gz(tmp_path / "in.json.gz", {"episodes": [
+        habitat_episode(str(i), sid, [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], geodesic=1.0) for i, sid in enumerate(ids)]})
+    assert [e.scene_id for e in load_episodes(path)] == ids
+
+
+# ---------------------------------------------------------------------------------- start rotations
+def _with_rotation(good_episode: Episode, rotations: list[list[float]]) -> list[dict]:
+    return [{**good_episode.to_habitat(), "episode_id": f"rot-{i}", "start_rotation": q}
+            for i, q in enumerate(rotations)]
+
+
+def test_a_non_unit_start_rotation_is_normalised_with_one_warning_naming_file_and_episode(tmp_path, good_episode):
+    yaw = 0.7
+    unit = [0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)]
+    path = write_json_gz(tmp_path / "norm.json.gz", {"episodes": _with_rotation(good_episode, [
+        unit, [2 * v for v in unit], [1.0000001 * v for v in unit], [0.5 * v for v in unit]])})
+    with pytest.warns(UserWarning) as record:
+        episodes = load_episodes(path)
+    assert len(record) == 1
+    msg = str(record[0].message)
+    assert str(path) in msg and "'rot-1'" in msg and "2 episode(s)" in msg and "norm 2" in msg
+    for ep in episodes:
+        assert math.sqrt(sum(v * v for v in ep.start_rotation)) == pytest.approx(1.0, abs=1e-6)
+        assert ep.start_yaw == pytest.approx(yaw)
+    assert episodes[0].start_rotation == tuple(unit)  # within the tolerance: kept exactly as written
+
+
+def test_unit_rotations_within_the_tolerance_give_no_warning(tmp_path, good_episode, recwarn):
+    tilt = 1e-5  # float noise: a rotation about x by 1e-5 rad composed with a yaw
+    q = [math.sin(tilt / 2) * math.cos(0.35), math.sin(0.35), 0.0, math.cos(0.35)]
+    path = write_json_gz(tmp_path / "ok.json.gz", {"episodes": _with_rotation(good_episode, [q])})
+    assert len(load_episodes(path)) == 1
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+@pytest.mark.parametrize("rotation", [[math.sin(0.1), 0.0, 0.0, math.cos(0.1)],  # 11.5 deg about x
+                                      [0.0, 0.0, 1.0, 0.0],  # upside down
+                                      [0.01, 0.7, 0.01, 0.7]])  # yaw with a 1.6 deg tilt
+def test_a_start_rotation_that_is_not_about_y_is_refused_naming_file_and_episode(tmp_path, good_episode, rotation):
+    path = write_json_gz(tmp_path / "tilt.json.gz", {"episodes": _with_rotation(good_episode, [rotation])})
+    with pytest.raises(EpisodeError) as err:
+        load_episodes(path)
+    msg = str(err.value)
+    assert str(path) in msg and "'rot-0'" in msg and "start_rotation" in msg and "yaw-only" in msg

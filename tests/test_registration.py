@@ -77,6 +77,20 @@ def test_episodes_file_is_read_and_cut_to_the_count(tmp_path):
         env.close()
 
 
+def test_an_absolute_scene_id_in_the_episodes_file_needs_allow_outside_scenes_dir(tmp_path):
+    from dataclasses import replace
+
+    from mapless.config import TINY
+
+    path = tmp_path / "abs.json.gz"
+    ghost = str(tmp_path / "ghost.glb")
+    save_episodes([replace(generate_split_episodes("test", 1, TINY)[0], scene_id=ghost)], path)
+    with pytest.raises(MaplessError, match=r"scene_id '.*ghost.glb' is an absolute path"):
+        gymnasium.make(ENV_ID, preset="tiny", episodes_file=str(path), sensors=False)
+    with pytest.raises(MaplessError, match="no such scene file"):  # allowed: it gets as far as the mesh
+        gymnasium.make(ENV_ID, preset="tiny", episodes_file=str(path), sensors=False, allow_outside_scenes_dir=True)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [

@@ -7,6 +7,7 @@ given.
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -32,6 +33,20 @@ class Scene:
     mesh: SceneMesh
     navgrid: NavGrid
     house: House | None = None
+
+
+def outside_scenes_dir(sid: str) -> str | None:
+    """Why the mesh scene id ``sid`` would be read from outside the scenes folder (Habitat's ids are relative
+    paths inside it): 'is an absolute path', "climbs out of it with '..'", or None (inside; procedural ids too).
+    A lexical check: links inside the folder that point elsewhere are the user's own layout and stay allowed."""
+    if parse_scene_id(sid) is not None:
+        return None
+    if os.path.isabs(sid):
+        return "is an absolute path"
+    norm = os.path.normpath(sid)
+    if norm == os.pardir or norm.startswith(os.pardir + os.sep):
+        return "climbs out of it with '..'"
+    return None
 
 
 def resolve_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:

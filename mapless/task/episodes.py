@@ -19,7 +19,10 @@ import gzip
 import json
 import math
 import sys
+import warnings
 import zlib
+from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +34,13 @@ from mapless.atomic import atomic_file
 from mapless.config import Config, EpisodeGenConfig
 from mapless.errors import MaplessError
 from mapless.geometry import quaternion_to_yaw, yaw_to_quaternion
-from mapless.scenes.catalog import Scene, load_scene, split_scene_ids
+from mapless.scenes.catalog import (
+    Scene,
+    load_scene,
+    outside_scenes_dir,
+    split_scene_ids,
+)
+from mapless.task.json_stream import ObjectArrayReader, StreamJSONError
 
 
 class EpisodeError(MaplessError):
@@ -148,32 +157,95 @@ def save_episodes(episodes: list[Episode], path: str | Path) -> None:
         json.dump({"episodes": [e.to_habitat() for e in episodes]}, f)
 
 
-def load_episodes(path: str | Path) -> list[Episode]:
+ROTATION_NORM_TOLERANCE = 1e-3
+"""A start rotation whose quaternion norm differs from 1 by more than this is normalised with a warning."""
+
+ROTATION_TILT_TOLERANCE_RAD = 1e-3
+"""A start rotation that tilts the agent's up axis by more than this off +y is refused (PointNav starts upright:
+yaw-only rotations)."""
+
+
+def load_episodes(
+    path: str | Path,
+    *,
+    limit: int | None = None,
+    allow_outside_scenes_dir: bool = False,
+    progress: bool = False,
+) -> list[Episode]:
     """Read a Habitat PointNav dataset file (or the split file of a ``content/`` layout); EpisodeError on any
-    malformed content, naming the file and the episode."""
+    malformed content, naming the file and the episode.
+
+    ``limit``: only the first ``limit`` episodes; the file is read incrementally and only as far as the
+    ``limit``-th episode (a million-episode file is not parsed whole for one episode), so a file malformed
+    after it is not noticed. Without a limit the whole file is read and checked as ``json.load`` would.
+    A mesh ``scene_id`` must be a relative path that stays inside the scenes folder (``--scenes-dir``), as
+    Habitat's are; an absolute one or one climbing out with '..' is an EpisodeError unless
+    ``allow_outside_scenes_dir``. A start rotation must be yaw-only (``ROTATION_TILT_TOLERANCE_RAD``); one that is
+    not a unit quaternion (``ROTATION_NORM_TOLERANCE``) is normalised with one ``UserWarning`` per file.
+    ``progress`` shows a bar of the compressed bytes read on stderr (when reading takes over a second)."""
+    if limit is not None and limit < 1:
+        raise EpisodeError(f"{path}: asked for {limit} episodes; need at least 1")
     path = Path(path)
-    data = _read_json_gz(path)
-    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
-        raise EpisodeError(f"{path}: not a PointNav dataset (no 'episodes' list)")
-    raw = data["episodes"]
-    episodes = [_parse_episode(e, path, i) for i, e in enumerate(raw)]
-    content = path.parent / "content"
-    if not raw and content.is_dir():
-        for sub in sorted(content.glob("*.json.gz")):
-            episodes += load_episodes(sub)
+    episodes: list[Episode] = []
+    unnormalised: dict[Path, list[tuple[str, float]]] = {}
+    with closing(_iter_episodes(path, allow_outside_scenes_dir, progress, limit is None, unnormalised)) as stream:
+        for episode in stream:
+            episodes.append(episode)
+            if limit is not None and len(episodes) >= limit:
+                break
+    for file, bad in unnormalised.items():
+        warnings.warn(f"{file}: {len(bad)} episode(s) with a start_rotation that is not a unit quaternion (first: "
+                      f"episode {bad[0][0]!r}, norm {bad[0][1]:.6g}); normalised", UserWarning, stacklevel=2)
     return episodes
 
 
-def _read_json_gz(path: Path) -> Any:
+def _iter_episodes(path: Path, allow_outside: bool, progress: bool, read_all: bool,
+                   unnormalised: dict[Path, list[tuple[str, float]]]) -> Iterator[Episode]:
+    """The episodes of ``path``, then those of its ``content/`` folder if it has none itself; (episode id,
+    quaternion norm) of every start rotation that is not a unit one goes to ``unnormalised[file]``. ``read_all``:
+    the caller reads to the end, so a bad episode is reported only once the rest of the file is known to be
+    valid JSON (else the JSON error, as ``json.load`` would)."""
     if not path.is_file():
         raise EpisodeError(f"{path}: no such episodes file")
-    try:
-        with gzip.open(path, "rt", encoding="utf-8") as f:
-            return json.load(f)
-    except (OSError, EOFError, zlib.error) as err:
-        raise EpisodeError(f"{path}: not a gzip file ({err})") from err
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise EpisodeError(f"{path}: not valid JSON ({err})") from err
+    count = 0
+    bar = tqdm(total=path.stat().st_size, desc=f"reading {path.name}", unit="B", unit_scale=True, file=sys.stderr,
+               disable=not progress, delay=1.0, mininterval=0.5)
+    with open(path, "rb") as raw, gzip.open(raw, "rt", encoding="utf-8") as text, bar:
+        reader = ObjectArrayReader(text, "episodes", on_read=lambda _: bar.update(raw.tell() - bar.n))
+        try:
+            items = reader.items()
+            for index, item in enumerate(items):
+                try:
+                    episode, norm = _parse_episode(item, path, index)
+                    if not allow_outside:
+                        _check_inside_scenes_dir(episode, path)
+                except EpisodeError:
+                    if read_all:  # json.load's order: a syntax error anywhere in the file comes first
+                        for _ in items:
+                            pass
+                    raise
+                if abs(norm - 1.0) > ROTATION_NORM_TOLERANCE:
+                    unnormalised.setdefault(path, []).append((episode.episode_id, norm))
+                count += 1
+                yield episode
+        except (OSError, EOFError, zlib.error) as err:
+            raise EpisodeError(f"{path}: not a gzip file ({err})") from err
+        except (StreamJSONError, UnicodeDecodeError) as err:
+            raise EpisodeError(f"{path}: not valid JSON ({err})") from err
+    if reader.found != "array":
+        raise EpisodeError(f"{path}: not a PointNav dataset (no 'episodes' list)")
+    content = path.parent / "content"
+    if not count and content.is_dir():
+        for sub in sorted(content.glob("*.json.gz")):
+            yield from _iter_episodes(sub, allow_outside, progress, read_all, unnormalised)
+
+
+def _check_inside_scenes_dir(episode: Episode, path: Path) -> None:
+    why = outside_scenes_dir(episode.scene_id)
+    if why is not None:
+        raise EpisodeError(f"{path}: episode {episode.episode_id!r}: scene_id {episode.scene_id!r} {why}, outside "
+                           "the scenes folder (Habitat's scene ids are relative to --scenes-dir); pass "
+                           "--allow-outside-scenes-dir (allow_outside_scenes_dir=True) to read it anyway")
 
 
 def _vector(value: Any, n: int, what: str, where: str) -> tuple[float, ...]:
@@ -188,7 +260,8 @@ def _vector(value: Any, n: int, what: str, where: str) -> tuple[float, ...]:
     return out
 
 
-def _parse_episode(e: Any, path: Path, index: int) -> Episode:
+def _parse_episode(e: Any, path: Path, index: int) -> tuple[Episode, float]:
+    """The episode and the norm its start rotation had (``_yaw_rotation``)."""
     where = f"{path}: episode {index}"
     if not isinstance(e, dict):
         raise EpisodeError(f"{where} is not an object")
@@ -199,9 +272,7 @@ def _parse_episode(e: Any, path: Path, index: int) -> Episode:
     goals = e["goals"]
     if not isinstance(goals, list) or not goals or not isinstance(goals[0], dict) or "position" not in goals[0]:
         raise EpisodeError(f"{where}: 'goals' must be a non-empty list of objects with a 'position'")
-    rotation = _vector(e["start_rotation"], 4, "start_rotation", where)
-    if math.sqrt(sum(v * v for v in rotation)) < 1e-6:
-        raise EpisodeError(f"{where}: 'start_rotation' is a zero quaternion")
+    rotation, norm = _yaw_rotation(e["start_rotation"], where)
     info = e.get("info") or {}
     geo = info.get("geodesic_distance") if isinstance(info, dict) else None
     radius = goals[0].get("radius")
@@ -218,7 +289,26 @@ def _parse_episode(e: Any, path: Path, index: int) -> Episode:
         goal_position=_vector(goals[0]["position"], 3, "goals[0].position", where),
         geodesic_distance=geo,
         goal_radius=radius,
-    )
+    ), norm
+
+
+def _yaw_rotation(value: Any, where: str) -> tuple[tuple[float, float, float, float], float]:
+    """The quaternion (x, y, z, w) of a yaw-only start rotation (normalised if its norm is off 1 by more than
+    ``ROTATION_NORM_TOLERANCE``, else exactly as read) and the norm it had; EpisodeError for a zero quaternion or
+    one that tilts the up axis by more than ``ROTATION_TILT_TOLERANCE_RAD``."""
+    x, y, z, w = _vector(value, 4, "start_rotation", where)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if norm < 1e-6:
+        raise EpisodeError(f"{where}: 'start_rotation' is a zero quaternion")
+    # The rotated +y axis has y component 1 - 2 (x^2 + z^2) / norm^2: the cosine of the tilt off the vertical.
+    tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + z * z) / (norm * norm))))
+    if tilt > ROTATION_TILT_TOLERANCE_RAD:
+        raise EpisodeError(f"{where}: 'start_rotation' {list(value)} is not a rotation about +y (it tilts the agent "
+                           f"{math.degrees(tilt):.2f} deg off upright); PointNav start rotations are yaw-only "
+                           "[0, sin(yaw/2), 0, cos(yaw/2)]")
+    if abs(norm - 1.0) > ROTATION_NORM_TOLERANCE:
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    return (x, y, z, w), norm
 
 
 def check_episode(episode: Episode, scene: Scene, source: str = "episodes", tolerance_m: float = 0.3) -> Episode:

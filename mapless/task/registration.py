@@ -10,8 +10,8 @@ here, so this module (and the renderer behind it) is imported only by the first 
     obs, info = env.reset(seed=0)
 
 The keyword arguments mirror the ``mapless eval`` flags (``--preset --split --family --episodes --episodes-file
---scenes-dir --episode-seed``). The environment ends episodes itself (STOP, or truncation after the task's
-``max_episode_steps``), so the registration adds no ``TimeLimit``.
+--scenes-dir --allow-outside-scenes-dir --episode-seed``). The environment ends episodes itself (STOP, or
+truncation after the task's ``max_episode_steps``), so the registration adds no ``TimeLimit``.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def make_pointnav_env(
     family: str = "apartment",
     episodes_file: str | Path | None = None,
     scenes_dir: str | Path | None = None,
+    allow_outside_scenes_dir: bool = False,
     episode_seed: int = 0,
     sensors: bool = True,
     render_mode: str | None = None,
@@ -44,7 +45,9 @@ def make_pointnav_env(
     ``preset``: 'tiny', 'cpu' (default; the shipped checkpoints' size) or 'paper', or a ``Config``.
     Episodes: the first ``episodes`` (default 10) generated over the procedural houses of ``split`` and ``family``
     with ``episode_seed``; or, with ``episodes_file``, a Habitat PointNav ``.json.gz`` (all its episodes, or the
-    first ``episodes``) whose mesh scene ids resolve under ``scenes_dir``. ``sensors=False`` skips rendering.
+    first ``episodes``, reading only as far as those) whose mesh scene ids resolve under ``scenes_dir`` (ids that
+    are absolute or climb out of it with '..' need ``allow_outside_scenes_dir=True``). ``sensors=False`` skips
+    rendering.
     Raises ``MaplessError`` naming the env id and the bad argument.
     """
     if isinstance(preset, Config):
@@ -60,8 +63,7 @@ def make_pointnav_env(
     if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1):
         raise MaplessError(f"{ENV_ID}: episodes must be a positive integer, got {episodes!r}")
     if episodes_file is not None:
-        loaded = load_episodes(episodes_file)
-        chosen = loaded if episodes is None else loaded[:episodes]
+        chosen = load_episodes(episodes_file, limit=episodes, allow_outside_scenes_dir=allow_outside_scenes_dir)
         source = str(episodes_file)
     else:
         if split not in SPLITS:
