@@ -488,8 +488,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     from mapless.eval.report import write_report
 
     summary = write_report(args.results, args.out)
-    print(f"mapless report: {len(args.results)} result files -> {args.out}/report.md, table1/table2 .md + .png",
-          file=sys.stderr)
+    skipped = f" ({len(summary['skipped'])} left out: see report.md's notes)" if summary["skipped"] else ""
+    print(f"mapless report: {len(args.results)} result files{skipped} -> {args.out}/report.md, table1/table2 .md + "
+          ".png", file=sys.stderr)
     if args.json:
         _print_json(summary)
     return 0

@@ -224,3 +224,56 @@ def test_write_report_and_cli(tmp_path, capsys):
     assert summary["table1"]["rows"][1]["success"]["mean"] == pytest.approx(0.92)
     assert len(summary["directions"]) == 2
     assert write_report(paths[:1], tmp_path / "one")["table1"]["rows"][0]["seeds"] == 1
+
+
+@pytest.mark.parametrize(
+    ("patch", "problem"),
+    [
+        ({"agent": "vo-typo"}, "unknown agent 'vo-typo'"),
+        ({"episodes": []}, "'episodes' is empty"),
+        ({"episodes": [1, 2]}, "episode 0 is not an object"),
+        ({"episodes": [{"success": "yes", "spl": 0.5, "soft_spl": 0.5}]}, "episode 0: 'success' must be a number"),
+        ({"episodes": [{"success": 1, "spl": 1.5, "soft_spl": 0.5}]}, "episode 0: 'spl' must be a number in [0, 1]"),
+        ({"episodes": [{"success": 1, "spl": 0.5}]}, "episode 0: 'soft_spl' must be a number"),
+        ({"episodes": [{"success": 1, "spl": 0.5, "soft_spl": 0.5, "steps": "many"}]}, "'steps' must be a number"),
+        ({"aggregate": {"success": 3}}, "aggregate 'success' must be an object"),
+        ({"aggregate": {"spl": {"mean": "high"}}}, "aggregate 'spl': 'mean' must be a number"),
+        ({"num_episodes": 7}, "'num_episodes' is 7 but 'episodes' holds 50"),
+    ],
+    ids=["agent", "no-episodes", "episode-not-object", "success-str", "spl-range", "soft-spl-missing", "steps-str",
+         "aggregate-number", "aggregate-mean-str", "num-episodes"],
+)
+def test_report_fails_on_an_invalid_result_naming_it(tmp_path, capsys, patch, problem):
+    good, bad = result("planner", 0.9, 0.8), {**result("planner", 0.7, 0.6, seed=1), **patch}
+    paths = write(tmp_path, [good, bad])
+    out = tmp_path / "report"
+    assert main(["report", *map(str, paths), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mapless: error: ") and "Traceback" not in err[0]
+    assert str(paths[1]) in err[0] and problem in err[0]
+    assert not out.exists()  # nothing written from the valid one alone
+
+
+def test_a_valid_result_outside_the_tables_is_skipped_and_counted(tmp_path, capsys):
+    fused = result("vo-fused", 0.8, 0.7, vo={})
+    paths = write(tmp_path, [result("planner", 0.9, 0.8), fused])
+    assert main(["report", *map(str, paths), "--out", str(tmp_path / "r"), "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["skipped"] == [f"skipped {paths[1]}: agent 'vo-fused' has no row in the paper's tables"]
+    assert "(1 left out: see report.md's notes)" in captured.err
+
+
+def test_every_agent_name_the_evaluation_writes_is_a_valid_result():
+    import itertools
+
+    from mapless.agent import AGENTS as KINDS
+    from mapless.agent import ODOMETRIES, AgentSpec
+    from mapless.eval.result import AGENTS
+
+    names = set()
+    for kind, odometry, tta in itertools.product(KINDS, ODOMETRIES, (False, True)):
+        spec = object.__new__(AgentSpec)  # only the name: building a VO agent needs checkpoints
+        spec.kind, spec.odometry, spec.tta = kind, odometry if kind == "vo" else None, tta
+        names.add(spec.name)
+    assert names == set(AGENTS)

@@ -15,8 +15,9 @@ Rows and what goes where:
 * Table 2 holds, for every VO variant with at least one transfer result (evaluated out of domain, or fine-tuned),
   one row per (training families, eval family, fine-tuned), in-domain rows included so the drop is visible.
 
-Results of another preset than the majority, unknown agents, duplicates and rows that do not fit a table are
-skipped with a note naming the file.
+Every input must be a valid result (``EvalResult.load``): a file that is not one stops the report, naming it.
+Valid results of another preset than the majority, of agents beyond the paper's (``vo-fused``, ...), duplicates
+and rows that do not fit a table are skipped with a note naming the file.
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ def _common(results: list[dict[str, Any]]) -> tuple[list[tuple[int, dict[str, An
         if r.get("preset") != preset:
             notes.append(f"skipped {name}: preset {r.get('preset')!r}, the majority of results is {preset!r}")
         elif r["agent"] not in REFERENCE_AGENTS + VO_AGENTS:
-            notes.append(f"skipped {name}: unknown agent {r['agent']!r}")
+            notes.append(f"skipped {name}: agent {r['agent']!r} has no row in the paper's tables")
         elif _identity(r) in seen:
             notes.append(f"skipped {name}: the same run as {seen[_identity(r)]} (not another seed)")
         else:
@@ -461,7 +462,8 @@ def save_png(table: Table, path: str | Path) -> None:
 
 def write_report(paths: list[str | Path], out_dir: str | Path) -> dict[str, Any]:
     """Read result JSONs and write ``out_dir``/table1.md, table1.png, table2.md, table2.png and report.md (both
-    tables and the Table 1 directions); returns a JSON-serialisable summary with the numbers of every row."""
+    tables and the Table 1 directions); returns a JSON-serialisable summary with the numbers of every row and
+    the notes on results left out of both tables (``skipped``). MaplessError naming the first invalid file."""
     results = load_results(paths)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -475,8 +477,8 @@ def write_report(paths: list[str | Path], out_dir: str | Path) -> dict[str, Any]
                         to_markdown(t2), _directions_markdown(dirs)])
     atomic_write_text(out / "report.md", report)
     files["report_md"] = str(out / "report.md")
-    _, _, preset = _common(results)
-    summary = {"preset": preset, "results": len(results), "files": files,
+    _, skipped, preset = _common(results)
+    summary = {"preset": preset, "results": len(results), "skipped": skipped, "files": files,
                "table1": {"title": t1.title, "rows": t1.data, "notes": t1.notes},
                "table2": {"title": t2.title, "rows": t2.data, "notes": t2.notes},
                "directions": dirs}

@@ -12,6 +12,7 @@ describing the checkpoints (the attributes the report's tables group by) and ``o
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,16 @@ from mapless.plain import write_json
 
 VO_AGENTS = ("vo", "vo-tta")
 """Agent names of the learned-VO agent (the paper's), without and with test-time ensembling."""
+
+AGENTS = ("oracle", "planner", "gt-policy", "vo", "vo-tta", "vo-geometric", "vo-fused", "vo-fused-tta")
+"""Every agent name ``mapless eval`` writes (``AgentSpec.name``); a result naming another is not one of ours."""
+
+RATE_METRICS = ("success", "spl", "soft_spl")
+"""Per-episode metrics in [0, 1] that every episode of a result has."""
+
+NUMBER_METRICS = ("distance_to_goal", "geodesic_distance", "path_length", "steps", "collisions",
+                  "localization_error_m")
+"""Other per-episode metrics: numbers, or null (NaN as strict JSON writes it) where given."""
 
 REQUIRED_KEYS = ("agent", "aggregate", "episodes")
 """Entries without which a JSON is not an evaluation result."""
@@ -78,6 +89,10 @@ class EvalResult:
                                f"(is it a 'mapless eval' result?)")
         if not isinstance(data["aggregate"], dict) or not isinstance(data["episodes"], list):
             raise MaplessError(f"{source}: 'aggregate' must be an object and 'episodes' a list")
+        if data["agent"] not in AGENTS:
+            raise MaplessError(f"{source}: unknown agent {data['agent']!r}; 'mapless eval' writes one of "
+                               f"{', '.join(AGENTS)}")
+        _check_numbers(data, source)
         if data["agent"] in VO_AGENTS and not isinstance(data.get("vo"), dict):
             raise MaplessError(f"{source}: agent {data['agent']!r} result has no 'vo' block describing its VO")
         data = dict(data)
@@ -102,3 +117,36 @@ class EvalResult:
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise MaplessError(f"{path}: not a valid result JSON ({err})") from err
         return cls.from_dict(data, str(path))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_numbers(data: dict[str, Any], source: str) -> None:
+    """MaplessError naming ``source`` and the entry unless the result's numbers are what an evaluation writes: at
+    least one episode, each an object whose ``RATE_METRICS`` are numbers in [0, 1] and whose ``NUMBER_METRICS``
+    are numbers or null; ``aggregate`` entries objects whose mean and interval ends are numbers or null; a
+    ``num_episodes`` (if given) equal to the episode count."""
+    episodes, aggregate = data["episodes"], data["aggregate"]
+    if not episodes:
+        raise MaplessError(f"{source}: 'episodes' is empty (a result of no episodes)")
+    for i, e in enumerate(episodes):
+        if not isinstance(e, dict):
+            raise MaplessError(f"{source}: episode {i} is not an object")
+        for metric in RATE_METRICS:
+            if not (_is_number(e.get(metric)) and 0.0 <= e[metric] <= 1.0):
+                raise MaplessError(f"{source}: episode {i}: {metric!r} must be a number in [0, 1], got "
+                                   f"{e.get(metric)!r}")
+        for metric in NUMBER_METRICS:
+            if e.get(metric) is not None and not _is_number(e[metric]):
+                raise MaplessError(f"{source}: episode {i}: {metric!r} must be a number, got {e[metric]!r}")
+    for metric, entry in aggregate.items():
+        if not isinstance(entry, dict):
+            raise MaplessError(f"{source}: aggregate {metric!r} must be an object, got {entry!r}")
+        for key in ("mean", "ci95_low", "ci95_high"):
+            if entry.get(key) is not None and not _is_number(entry[key]):
+                raise MaplessError(f"{source}: aggregate {metric!r}: {key!r} must be a number, got {entry[key]!r}")
+    n = data.get("num_episodes")
+    if n is not None and n != len(episodes):
+        raise MaplessError(f"{source}: 'num_episodes' is {n!r} but 'episodes' holds {len(episodes)}")
