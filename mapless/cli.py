@@ -334,7 +334,8 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
                                     config=get_preset(args.preset), families=args.families,
                                     redwood_table=args.redwood_table,
                                     drift_episodes=args.drift_episodes, drift_max_steps=args.drift_max_steps,
-                                    seed=args.seed, figures_dir=_figures_next_to(args.json, args.figures))
+                                    seed=args.seed, figures_dir=_figures_next_to(args.json, args.figures),
+                                    progress=True)
     if args.json and args.json != "-":
         _write_keeping(result, args.json)
     _print_json(result)

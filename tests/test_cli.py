@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import gzip
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import trimesh
 
+from mapless import __version__
 from mapless.cli import main
 from mapless.eval.runner import METRICS
 
@@ -471,3 +474,12 @@ def test_vo_eval_on_another_house_family_needs_families(tmp_path, capsys):
     result = json.loads(result_path.read_text())
     assert result["families"] == ["office"] and result["no_tta"]["forward"]["count"] + result["no_tta"]["left"][
         "count"] + result["no_tta"]["right"]["count"] == 4
+
+
+def test_python_dash_m_mapless_runs_the_cli():
+    ok = subprocess.run([sys.executable, "-m", "mapless", "--version"], capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and ok.stdout.strip() == f"mapless {__version__}"
+    bad = subprocess.run([sys.executable, "-m", "mapless", "eval", "--agent", "planner", "--seed", "-1"],
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and bad.stderr.startswith("mapless: error: eval: ") and "--seed" in bad.stderr
+    assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

@@ -396,6 +396,17 @@ def test_per_action_mae_is_table_s1_on_hand_computed_values():
     assert only_forward["total"]["translation_cm"] == pytest.approx(2.0, abs=1e-5)
 
 
+def test_evaluate_vo_shows_a_bar_of_pairs_on_stderr_only_when_asked(capsys):
+    table = [[0.0, 0.0, -0.25, 0.0], [0.0, 0.0, 0.0, 0.5], [0.0, 0.0, 0.0, -0.5]]
+    data = _samples([(MOVE_FORWARD, [0.0, 0.0, -0.25, 0.0])] * 5)
+    quiet = evaluate_vo(_TableModel(table), data, batch_size=2)
+    assert capsys.readouterr().err == ""
+    shown = evaluate_vo(_TableModel(table), data, batch_size=2, progress=True)
+    captured = capsys.readouterr()
+    assert "VO pairs" in captured.err and "5/5" in captured.err and captured.out == ""
+    assert shown == quiet
+
+
 def test_per_action_mae_with_test_time_ensembling():
     """Forward: mean of orig and Flip^-1(flip) = (0, dy, dz, 0) of the forward row. Left: mean of p_L, Flip^-1 of
     p_R, Swap^-1 of p_R and (Flip Swap)^-1 of p_L = (0.01, 0, 0, 0.48); right, by symmetry, (-0.01, 0, 0, -0.48)."""

@@ -15,12 +15,14 @@ Episode i runs with ``reset(seed=seed + i)``, so a seed replays the trajectories
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from torch import nn
+from tqdm import tqdm
 
 from mapless.actions import STOP
 from mapless.config import Config
@@ -48,12 +50,14 @@ def _curve(errors: list[np.ndarray]) -> dict[str, list[float]]:
 
 
 def vo_drift(model: nn.Module, config: Config, episodes: Sequence[Episode], *, tta: bool = False, seed: int = 0,
-             max_steps: int | None = None, scenes_dir: str | Path | None = None) -> dict[str, Any]:
+             max_steps: int | None = None, scenes_dir: str | Path | None = None,
+             progress: bool = False) -> dict[str, Any]:
     """``odometry_drift`` of a VO model's learned odometry (``tta``: with the paper's test-time ensembling)."""
     was_training = model.training
     try:
         result = odometry_drift(lambda env: LearnedOdometry(model, config, tta=tta), config, episodes, seed=seed,
-                                max_steps=max_steps, scenes_dir=scenes_dir)
+                                max_steps=max_steps, scenes_dir=scenes_dir, progress=progress,
+                                desc=f"drift {'vo-tta' if tta else 'vo'}")
     finally:
         model.train(was_training)
     result["tta"] = tta
@@ -68,11 +72,13 @@ def odometry_drift(
     seed: int = 0,
     max_steps: int | None = None,
     scenes_dir: str | Path | None = None,
+    progress: bool = False,
+    desc: str = "drift",
 ) -> dict[str, Any]:
     """Accumulated pose error of an odometry vs steps along planner trajectories (module docstring).
 
     ``make_odometry(env)`` builds the odometry for the env the episodes run in; ``max_steps`` caps the env steps
-    of each episode. Returns ``{'seed', 'tta' (None here; ``vo_drift`` sets it), 'num_episodes', 'episodes':
+    of each episode; ``progress`` shows a bar of episodes (``desc``) on stderr. Returns ``{'seed', 'tta' (None here; ``vo_drift`` sets it), 'num_episodes', 'episodes':
     [{'episode_id', 'steps' (non-STOP steps), 'path_length_m' (true), 'position_error_m' [per step],
     'heading_error_rad' [per step, signed], 'final_position_error_m', 'final_heading_error_rad'}],
     'position_error_m' / 'heading_error_rad': {'step', 'count', 'mean', 'median', 'p25', 'p75'} over episodes
@@ -85,7 +91,7 @@ def odometry_drift(
     odometry = make_odometry(env)
     per_episode = []
     try:
-        for i in range(len(env.episodes)):
+        for i in tqdm(range(len(env.episodes)), desc=desc, unit="episode", file=sys.stderr, disable=not progress):
             obs, info = env.reset(seed=seed + i, options={"episode_index": i})
             planner.reset()
             odometry.reset(obs)

@@ -143,6 +143,7 @@ def evaluate_vo_checkpoint(
     drift_max_steps: int | None = None,
     seed: int = 0,
     figures_dir: str | Path | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """The checkpoint's error on ``data/split`` (``evaluate_vo``: ``no_tta`` and, with ``tta``, ``tta``); with
     ``odometry`` ('geometric', 'fused') those odometries' sections on the same pairs (the fused one's VO with TTA
@@ -150,7 +151,8 @@ def evaluate_vo_checkpoint(
     ``figures_dir``). ``families`` replaces the house families (the data's and the drift episodes': a transfer
     evaluation); ``depth_calibration`` the table the ICP undoes (default the config's, the sensor's table);
     ``redwood_table`` the table the pairs were rendered with, when not the package's fit.
-    ``checkpoint`` may be None with ``odometry == ('geometric',)`` (then ``config`` gives the preset)."""
+    ``checkpoint`` may be None with ``odometry == ('geometric',)`` (then ``config`` gives the preset).
+    ``progress`` shows bars of the pairs and drift episodes evaluated on stderr."""
     model = None
     if checkpoint is not None:
         model, config = load_vo_checkpoint(checkpoint)
@@ -164,27 +166,28 @@ def evaluate_vo_checkpoint(
                               "preset": config.name, "families": list(config.vo_data.families)}
     if model is not None:
         pairs = PairShardDataset(data, split, config=config, shuffle_buffer=1)
-        result["no_tta"] = evaluate_vo(model, pairs)
+        result["no_tta"] = evaluate_vo(model, pairs, progress=progress)
         if tta:
-            result["tta"] = evaluate_vo(model, pairs, tta=True)
+            result["tta"] = evaluate_vo(model, pairs, tta=True, progress=progress)
     if odometry:
         calibration = DepthCalibration.from_spec(config.odometry.calibration, config.sensor_noise,
                                                  config.odometry.calibration_layout)
         result["calibration"] = calibration.source
         result["data_seed"] = load_manifest(Path(data) / split)["seed"]
         result.update(evaluate_odometries(model, config, InMemoryPairs(data, split, config=config), odometry,
-                                          tta=tta, calibration=calibration))
+                                          tta=tta, calibration=calibration, progress=progress))
     if drift_episodes and model is not None:
         episodes = generate_split_episodes(split, drift_episodes, config, family=config.vo_data.families[0],
                                            seed=seed)
-        result["drift"] = {"no_tta": vo_drift(model, config, episodes, seed=seed, max_steps=drift_max_steps)}
+        result["drift"] = {"no_tta": vo_drift(model, config, episodes, seed=seed, max_steps=drift_max_steps,
+                                              progress=progress)}
         if tta:
             result["drift"]["tta"] = vo_drift(model, config, episodes, tta=True, seed=seed,
-                                              max_steps=drift_max_steps)
+                                              max_steps=drift_max_steps, progress=progress)
         for name in odometry:
             result["drift"][name] = odometry_drift(
                 lambda env, name=name: _odometry(name, model, config, tta, calibration), config, episodes, seed=seed,
-                max_steps=drift_max_steps)
+                max_steps=drift_max_steps, progress=progress, desc=f"drift {name}")
         if figures_dir:
             for name, drift in result["drift"].items():
                 plot_drift(drift, Path(figures_dir) / f"vo_drift_{name}.png")

@@ -7,6 +7,7 @@ it every epoch and ``mapless vo eval`` reports it.
 from __future__ import annotations
 
 import math
+import sys
 from functools import partial
 from typing import Any
 
@@ -14,6 +15,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
 
 from mapless.actions import MOVE_FORWARD
 from mapless.vo.augment import tta_predict
@@ -27,7 +29,7 @@ ACTION_NAMES = ("forward", "left", "right")
 
 @torch.no_grad()
 def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: int = 32,
-                num_workers: int = 0) -> dict[str, Any]:
+                num_workers: int = 0, progress: bool = False) -> dict[str, Any]:
     """VO error on ``data`` (samples as in the module docstring), per action as Table S1 defines it.
 
     Returns ``{'loss': MSE over all 4 outputs (the training loss, metres / radians), 'count': pairs, 'forward' |
@@ -37,7 +39,7 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     ``tta_predict``); the loss is then that of the ensembled prediction. The model runs in eval mode (restored
     afterwards) on its parameters' device. Under torch.distributed each rank evaluates ``range(rank, n, world)``
     of map-style data (an iterable shards itself) and the sums are all-reduced, so every rank gets the full-set
-    metrics.
+    metrics. ``progress`` shows a bar of the pairs evaluated on stderr (rank 0 only).
     """
     module = model.module if isinstance(model, DistributedDataParallel) else model
     config = module.config
@@ -55,8 +57,12 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     sums = torch.zeros(config.num_actions, 4, dtype=torch.float64, device=device)
     was_training = module.training
     module.eval()
+    total = len(indices) if indices is not None else (len(data) if hasattr(data, "__len__") else None)
+    bar = tqdm(total=total, desc=f"VO pairs{' (TTA)' if tta else ''}", unit="pair", file=sys.stderr,
+               disable=not progress or rank != 0)
     try:
         for pair, action, egomotion in loader:
+            bar.update(len(action))
             pair, action, egomotion = pair.to(device), action.to(device), egomotion.to(device)
             if tta:
                 pred = tta_predict(model_fn, *split_pair(pair), action + MOVE_FORWARD)
@@ -69,6 +75,7 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
             sums.index_add_(0, action, rows)
     finally:
         module.train(was_training)
+        bar.close()
     if distributed:
         dist.all_reduce(sums)
     sums = sums.cpu()
