@@ -53,4 +53,5 @@ def test_check_mode_fails_on_a_stale_page(tmp_path):
 def test_each_example_runs(tmp_path, monkeypatch, index):
     section = _script().SECTIONS[index]
     monkeypatch.chdir(tmp_path)
-    exec(compile(section.example, f"<docs/API.md: {section.title}>", "exec"), {"__name__": "__example__"})
+    code = compile(section.example, f"<docs/API.md: {section.title}>", "exec")
+    exec(code, {"__name__": "__example__"})  # noqa: S102  (the page's own example, the point of the test)
