@@ -483,3 +483,23 @@ def test_python_dash_m_mapless_runs_the_cli():
                          capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and bad.stderr.startswith("mapless: error: eval: ") and "--seed" in bad.stderr
     assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_start_rotations_a_non_unit_one_is_one_warning_line_a_tilted_one_an_error(tmp_path, episodes_file, capsys):
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        good = json.load(f)["episodes"][0]
+    out = tmp_path / "r.json"
+    scaled = tmp_path / "scaled.json.gz"
+    scaled.write_bytes(gzip.compress(json.dumps({"episodes": [
+        {**good, "episode_id": "big-q", "start_rotation": [2 * v for v in good["start_rotation"]]}]}).encode()))
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(scaled),
+                 "--json", str(out)]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and warned[0].startswith("mapless: warning: ") and str(scaled) in warned[0]
+    assert "'big-q'" in warned[0] and "normalised" in warned[0]
+    tilted = tmp_path / "tilted.json.gz"
+    tilted.write_bytes(gzip.compress(json.dumps({"episodes": [
+        {**good, "episode_id": "tilt-1", "start_rotation": [0.2, 0.0, 0.0, 0.98]}]}).encode()))
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(tilted),
+                 "--json", str(out)]) == 2
+    assert "yaw-only" in assert_one_error_line(capsys, str(tilted), "'tilt-1'", "start_rotation")

@@ -37,7 +37,7 @@ class Scene:
 
 def outside_scenes_dir(sid: str) -> str | None:
     """Why the mesh scene id ``sid`` would be read from outside the scenes folder (Habitat's ids are relative
-    paths inside it): 'is an absolute path', "climbs out of it with '..'", or None (inside; procedural ids too).
+    paths inside it): 'is an absolute path', "climbs out with '..'", or None (inside; procedural ids too).
     A lexical check: links inside the folder that point elsewhere are the user's own layout and stay allowed."""
     if parse_scene_id(sid) is not None:
         return None
@@ -45,7 +45,7 @@ def outside_scenes_dir(sid: str) -> str | None:
         return "is an absolute path"
     norm = os.path.normpath(sid)
     if norm == os.pardir or norm.startswith(os.pardir + os.sep):
-        return "climbs out of it with '..'"
+        return "climbs out with '..'"
     return None
 
 

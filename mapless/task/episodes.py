@@ -243,7 +243,7 @@ def _iter_episodes(path: Path, allow_outside: bool, progress: bool, read_all: bo
 def _check_inside_scenes_dir(episode: Episode, path: Path) -> None:
     why = outside_scenes_dir(episode.scene_id)
     if why is not None:
-        raise EpisodeError(f"{path}: episode {episode.episode_id!r}: scene_id {episode.scene_id!r} {why}, outside "
+        raise EpisodeError(f"{path}: episode {episode.episode_id!r}: scene_id {episode.scene_id!r} {why}: outside "
                            "the scenes folder (Habitat's scene ids are relative to --scenes-dir); pass "
                            "--allow-outside-scenes-dir (allow_outside_scenes_dir=True) to read it anyway")
 
