@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import gzip
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import trimesh
 
+from mapless import __version__
 from mapless.cli import main
 from mapless.eval.runner import METRICS
 
@@ -139,14 +142,32 @@ def test_episodes_generate_on_a_mesh_scene_then_eval(tmp_path, capsys):
     scenes.mkdir()
     assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(scenes)]) == 0
     glb = strict_json(capsys.readouterr().out)["scenes"][0]
-    eps = tmp_path / "mesh.json.gz"
-    assert main(["episodes", "generate", "--preset", "tiny", "--scene", glb, "--count", "2", "--out", str(eps)]) == 0
+    name = Path(glb).name
+    eps = tmp_path / "mesh.json.gz"  # Habitat's layout: scene ids relative to the scenes folder
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", name, "--scenes-dir", str(scenes),
+                 "--count", "2", "--out", str(eps)]) == 0
+    capsys.readouterr()
     out = tmp_path / "r.json"
     assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(eps),
-                 "--json", str(out)]) == 0
+                 "--scenes-dir", str(scenes), "--json", str(out)]) == 0
     result = strict_json(out.read_text())
-    assert [e["scene_id"] for e in result["episodes"]] == [glb, glb]
+    assert [e["scene_id"] for e in result["episodes"]] == [name, name]
     assert all(e["success"] == 1.0 for e in result["episodes"])
+
+
+def test_an_absolute_scene_id_is_refused_unless_allowed(tmp_path, capsys):
+    assert main(["scenes", "generate", "--preset", "tiny", "--count", "1", "--out", str(tmp_path)]) == 0
+    glb = strict_json(capsys.readouterr().out)["scenes"][0]
+    eps = tmp_path / "abs.json.gz"
+    assert main(["episodes", "generate", "--preset", "tiny", "--scene", glb, "--count", "1", "--out", str(eps)]) == 0
+    assert "--allow-outside-scenes-dir" in capsys.readouterr().err  # said when the file is written
+    out = tmp_path / "r.json"
+    args = ["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(eps), "--json", str(out)]
+    assert main(args) == 2
+    line = assert_one_error_line(capsys, str(eps), repr(glb), "episode '0'", "--allow-outside-scenes-dir")
+    assert "absolute" in line and not out.exists()
+    assert main([*args, "--allow-outside-scenes-dir"]) == 0
+    assert strict_json(out.read_text())["episodes"][0]["success"] == 1.0
 
 
 def test_demo_writes_result_and_figures(tmp_path, capsys):
@@ -474,3 +495,32 @@ def test_vo_eval_on_another_house_family_needs_families(tmp_path, capsys):
     result = json.loads(result_path.read_text())
     assert result["families"] == ["office"] and result["no_tta"]["forward"]["count"] + result["no_tta"]["left"][
         "count"] + result["no_tta"]["right"]["count"] == 4
+
+
+def test_python_dash_m_mapless_runs_the_cli():
+    ok = subprocess.run([sys.executable, "-m", "mapless", "--version"], capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and ok.stdout.strip() == f"mapless {__version__}"
+    bad = subprocess.run([sys.executable, "-m", "mapless", "eval", "--agent", "planner", "--seed", "-1"],
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and bad.stderr.startswith("mapless: error: eval: ") and "--seed" in bad.stderr
+    assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_start_rotations_a_non_unit_one_is_one_warning_line_a_tilted_one_an_error(tmp_path, episodes_file, capsys):
+    with gzip.open(episodes_file, "rt", encoding="utf-8") as f:
+        good = json.load(f)["episodes"][0]
+    out = tmp_path / "r.json"
+    scaled = tmp_path / "scaled.json.gz"
+    scaled.write_bytes(gzip.compress(json.dumps({"episodes": [
+        {**good, "episode_id": "big-q", "start_rotation": [2 * v for v in good["start_rotation"]]}]}).encode()))
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(scaled),
+                 "--json", str(out)]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and warned[0].startswith("mapless: warning: ") and str(scaled) in warned[0]
+    assert "'big-q'" in warned[0] and "normalised" in warned[0]
+    tilted = tmp_path / "tilted.json.gz"
+    tilted.write_bytes(gzip.compress(json.dumps({"episodes": [
+        {**good, "episode_id": "tilt-1", "start_rotation": [0.2, 0.0, 0.0, 0.98]}]}).encode()))
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(tilted),
+                 "--json", str(out)]) == 2
+    assert "yaw-only" in assert_one_error_line(capsys, str(tilted), "'tilt-1'", "start_rotation")
