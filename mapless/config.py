@@ -500,9 +500,12 @@ class PolicyTrainConfig:
     """Fraction of training episodes whose tracked goal is moved by a noisy egomotion (each motion step's true
     egomotion plus Gaussian noise of ``goal_noise_sd``), so the policy learns to live with odometry error; 0 trains
     on true egomotion only (the paper's policy). The env, the reward and the metrics stay exact."""
-    goal_noise_sd: tuple[float, float, float] = (0.03, 0.03, 0.02)
+    goal_noise_sd: tuple[float, float, float] = (0.012, 0.012, 0.0015)
     """Per-step standard deviations of the added noise: lateral x (m), forward z (m), yaw (rad). The default is
-    about the paper-style learned VO's per-step error (``mapless vo eval``: 3-4 cm, 1-2 crad mean absolute)."""
+    matched to the fused odometry: about twice its per-step error on val pairs (``mapless vo eval --odometry fused``:
+    0.4-1.0 cm, 0.03-0.05 crad mean absolute, plus rare outliers), which gives its ~0.12 m mean localization error
+    at the end of a test episode (~70 steps). The paper-style learned VO errs ~3x more in translation and ~30x in
+    yaw (3-4 cm, 1-2 crad): (0.03, 0.03, 0.02) imitates it."""
     update_threads: int = 0
     """Intra-op threads of the gradient step (the env workers are idle then); 0 keeps ``torch_threads``. The rollout
     goes back to ``torch_threads``. Thread counts change float summation order, not the maths."""
