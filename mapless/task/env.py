@@ -30,6 +30,12 @@ replays an episode exactly, and the trajectory of an action sequence does not de
 
 ``sensors=False`` skips rendering (observations hold zeros) for agents that use ground truth only (oracles),
 which is much faster.
+
+**Deferred observations** (pair collection renders only the frames it keeps): ``reset(..., observe=False)`` and
+``step(action, observe=False)`` do everything but render and return ``None`` in place of the observation;
+``observation()`` then renders the current state. Each state (after a reset or a step) draws its frame noise seed
+when it is entered, rendered or not, so ``observation()`` returns exactly what ``observe=True`` would have, and the
+frames of later states do not depend on which states were rendered.
 """
 
 from __future__ import annotations
@@ -97,6 +103,7 @@ class PointNavEnv(gym.Env):
         self.collided = False
         """Whether the last step collided (ground truth, for oracles)."""
         self._last_rgb = np.zeros((h, w, 3), np.uint8)
+        self._frame_seed: int | None = None
 
     # --------------------------------------------------------------------------------------------- episodes
     def _load_episode(self, index: int) -> None:
@@ -131,7 +138,9 @@ class PointNavEnv(gym.Env):
         return self.scene.navgrid.distance_to(self._field, p, self._goal)
 
     # ------------------------------------------------------------------------------------------------- API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None, observe: bool = True):
+        """Start an episode (module docstring: which one, seeding); ``(observation, info)``, the observation None
+        with ``observe=False`` (render it later with ``observation()``)."""
         super().reset(seed=seed)
         if options and "episode_index" in options:
             index = int(options["episode_index"])
@@ -149,6 +158,7 @@ class PointNavEnv(gym.Env):
         # Frame noise seeds come from their own generator, seeded from the episode's stream, so that actuation
         # noise (self.np_random) replays the same trajectory with sensors on or off.
         self._frame_rng = np.random.default_rng(int(self.np_random.integers(0, 2**63)))
+        self._frame_seed = int(self._frame_rng.integers(0, 2**32))
         self._d0 = self.distance_to_goal()
         self._prev_distance = self._d0
         self._steps = 0
@@ -158,9 +168,11 @@ class PointNavEnv(gym.Env):
         self._done = False
         self.collided = False
         info = self._info(np.zeros(4), False, self._d0, 0.0, 0.0)
-        return self._observe(), info
+        return (self.observation() if observe else None), info
 
-    def step(self, action):
+    def step(self, action, *, observe: bool = True):
+        """One action; ``(observation, reward, terminated, truncated, info)``, the observation None with
+        ``observe=False`` (physics, noise draws and episode bookkeeping as usual; ``observation()`` renders it)."""
         if self._done:
             raise RuntimeError("step() called after the episode ended; call reset()")
         action = int(action)
@@ -195,13 +207,17 @@ class PointNavEnv(gym.Env):
         self._done = terminated or truncated
         self.collided = collided
         info = self._info(ego, collided, d, succ, spl)
-        return self._observe(), float(reward), terminated, truncated, info
+        self._frame_seed = int(self._frame_rng.integers(0, 2**32))
+        return (self.observation() if observe else None), float(reward), terminated, truncated, info
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def observation(self) -> dict[str, np.ndarray]:
+        """The observation of the current state (after the last reset or step), rendered now with that state's
+        frame noise seed: the one ``observe=True`` returns. Rendering it again gives the same arrays."""
+        if self._frame_seed is None:
+            raise RuntimeError("observation() called before reset()")
         cam = self.config.camera
         if self.sensors:
-            seed = int(self._frame_rng.integers(0, 2**32))
-            rgb, depth = self._renderer.render(self.pose, seed)
+            rgb, depth = self._renderer.render(self.pose, self._frame_seed)
             depth = depth[:, :, None]
         else:
             rgb = np.zeros((cam.height, cam.width, 3), np.uint8)

@@ -10,6 +10,14 @@ episode. A *pair stream* runs house after house: house block b draws a house uni
 episodes there with Habitat's generator rules and runs them; everything is seeded from (stream key, b), so a
 stream is a pure function of its key and the config.
 
+**Rendering only what is kept.** The oracles act on ground-truth state (pose, distance field), never on images,
+and the env draws actuation noise from its own generator and one frame noise seed per state whether it renders or
+not (``PointNavEnv`` "Deferred observations"). So the keep decision of step t is drawn before the step, and a frame
+is rendered only when a kept pair needs it: frame t for a kept step t (unless step t-1 was kept and rendered it),
+frame t+1 after it. Trajectories, keep decisions and every kept frame are the same as when each step was rendered
+(stream version 1, the code before this); at a keep fraction p about 1 - (1 - p)^2 of the frames are rendered
+(36 % for train, 94 % for val).
+
 Depth is stored (``encode_depth``) as uint16 = round(65535 d / d_max) or float32; see ``mapless.vo.shards``.
 """
 
@@ -136,35 +144,41 @@ def pair_stream(
             oracle = _ORACLES[config.vo_data.oracle](env)
             for i, env_seed in enumerate(seeds):
                 keep = np.random.default_rng([*stream, block, i])
-                for obs, after, action, info, t in _episode_steps(env, oracle, i, env_seed, stats):
-                    if keep.random() < fraction:
-                        yield PairRecord(
-                            key=f"{name}-{count:06d}", rgb_t=obs["rgb"], depth_t=obs["depth"], rgb_t1=after["rgb"],
-                            depth_t1=after["depth"], action=int(action),
-                            egomotion=np.asarray(info["egomotion"], dtype=np.float64).copy(),
-                            scene_id=info["scene_id"], episode_id=info["episode_id"], step=t,
-                        )
-                        count += 1
+                for obs, after, action, info, t in _kept_steps(env, oracle, i, env_seed, keep, fraction, stats):
+                    yield PairRecord(
+                        key=f"{name}-{count:06d}", rgb_t=obs["rgb"], depth_t=obs["depth"], rgb_t1=after["rgb"],
+                        depth_t1=after["depth"], action=int(action),
+                        egomotion=np.asarray(info["egomotion"], dtype=np.float64).copy(),
+                        scene_id=info["scene_id"], episode_id=info["episode_id"], step=t,
+                    )
+                    count += 1
         finally:
             env.close()
 
 
-def _episode_steps(env: PointNavEnv, oracle: Any, index: int, seed: int,
-                   stats: StreamStats) -> Iterator[tuple[dict, dict, int, dict, int]]:
-    """The non-STOP steps ``(obs before, obs after, action, info, t)`` of episode ``index`` driven by ``oracle``
-    from ``reset(seed=seed)``; counts the episode and its steps in ``stats``."""
-    obs, _ = env.reset(seed=seed, options={"episode_index": index})
+def _kept_steps(env: PointNavEnv, oracle: Any, index: int, seed: int, keep: np.random.Generator, fraction: float,
+                stats: StreamStats) -> Iterator[tuple[dict, dict, int, dict, int]]:
+    """The kept non-STOP steps ``(obs before, obs after, action, info, t)`` of episode ``index`` driven by
+    ``oracle`` from ``reset(seed=seed)``, each non-STOP step kept when ``keep.random() < fraction`` (drawn before
+    the step); only the frames of kept steps are rendered (module docstring). Counts the episode and its non-STOP
+    steps in ``stats``."""
+    env.reset(seed=seed, options={"episode_index": index}, observe=False)
     oracle.reset()
     stats.episodes += 1
     done, t = False, 0
+    frame = None  # the current state's observation, if rendered
     while not done:
-        action = oracle.act(obs)
-        after, _, terminated, truncated, info = env.step(action)
+        action = oracle.act(None)  # ground truth only: the oracle reads the env's pose, not observations
+        kept = action != STOP and keep.random() < fraction
+        if kept and frame is None:
+            frame = env.observation()
+        after, _, terminated, truncated, info = env.step(action, observe=kept)
         done = terminated or truncated
         if action != STOP:
             stats.steps += 1
-            yield obs, after, action, info, t
-        obs = after
+        if kept:
+            yield frame, after, action, info, t
+        frame = after
         t += 1
 
 
