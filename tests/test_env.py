@@ -17,6 +17,7 @@ from gymnasium.utils.env_checker import check_env
 from mapless.config import TINY
 from mapless.geometry import compose, wrap_angle
 from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mapless.sim.renderer import Renderer
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode, generate_split_episodes
 from mapless.task.oracles import HeuristicPlanner
@@ -146,6 +147,47 @@ def test_fixed_action_sequence_replays_identically_with_the_same_seed(episodes):
             assert ia["distance_to_goal"] == ib["distance_to_goal"]
     # The noise follows the seed: another seed moves the agent differently.
     assert not np.array_equal(a[-1][2]["pose"], c[-1][2]["pose"])
+
+
+def test_deferred_observations_equal_rendered_ones_and_skip_the_renderer(episodes, monkeypatch):
+    """observe=False returns None and renders nothing; observation() later gives the frame observe=True gives at
+    that state, whichever earlier states were rendered, and the trajectory is the same."""
+    actions = [1, 1, 2, 1, 3, 1, 1, 2, 2, 1, 1, 3]
+    shown = {0, 3, 4, 9, 12}  # states (0 = after reset) the deferred run renders
+    full, lazy = PointNavEnv(TINY, episodes), PointNavEnv(TINY, episodes)
+    try:
+        frames = [full.reset(seed=5)[0]]
+        poses = []
+        for a in actions:
+            obs, *_, info = full.step(a)
+            frames.append(obs)
+            poses.append(info["pose"])
+        calls = []
+        monkeypatch.setattr(Renderer, "render", _counting(Renderer.render, calls))
+        obs, _ = lazy.reset(seed=5, observe=False)
+        assert obs is None and not calls
+        got = {0: lazy.observation()}
+        for t, a in enumerate(actions, start=1):
+            obs, *_, info = lazy.step(a, observe=False)
+            assert obs is None
+            np.testing.assert_array_equal(info["pose"], poses[t - 1])
+            if t in shown:
+                got[t] = lazy.observation()
+        assert len(calls) == len(shown)
+        for t, obs in got.items():
+            for key in ("rgb", "depth", "pointgoal"):
+                np.testing.assert_array_equal(obs[key], frames[t][key], err_msg=f"state {t} {key}")
+        np.testing.assert_array_equal(lazy.observation()["rgb"], got[12]["rgb"])  # the same state renders the same
+    finally:
+        full.close()
+        lazy.close()
+
+
+def _counting(method, calls):
+    def wrapped(self, *args, **kwargs):
+        calls.append(args)
+        return method(self, *args, **kwargs)
+    return wrapped
 
 
 def test_reset_with_seed_rewinds_and_reset_without_seed_cycles_episodes(episodes):

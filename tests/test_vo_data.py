@@ -1,11 +1,16 @@
 """VO pair data: collection writes consistent, deterministic shards and manifests, resumes after a kill to the same
 bytes, reading yields every pair once per epoch across DataLoader workers and ranks, damaged or mismatched data
-raises PairDataError naming the file, stored egomotion equals a replay of the env, online pairs are valid and
-differ across workers, and the kept fraction of steps matches the config."""
+raises PairDataError naming the file, stored egomotion equals a replay of the env, the stream renders only kept
+frames yet yields the pairs of rendering every step, compression is lossless, older collections are refused for
+resuming but read for training, online pairs are valid and differ across workers, and the kept fraction of steps
+matches the config."""
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
+import re
 import shutil
 import signal
 import subprocess
@@ -20,8 +25,8 @@ import torch
 from torch.utils.data import DataLoader
 
 from mapless.config import CPU, PAPER, TINY
-from mapless.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
-from mapless.sim.renderer import gl_context
+from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mapless.sim.renderer import Renderer, gl_context
 from mapless.task.env import PointNavEnv
 from mapless.task.oracles import HeuristicPlanner
 from mapless.vo import pairs as vo_pairs
@@ -65,7 +70,7 @@ def test_collect_writes_shards_and_a_manifest_whose_counts_add_up(dataset):
     for e in m["shards"]:
         path = directory / e["name"]
         assert sum(e["counts"].values()) == e["pairs"] <= e["steps"]
-        assert e["bytes"] == path.stat().st_size == shards.shard_bytes(TINY, e["pairs"])
+        assert e["bytes"] == path.stat().st_size < shards.shard_bytes(TINY, e["pairs"])  # depth gzipped
         assert e["sha256"] == shards._sha256(path)
     totals = m["totals"]
     assert totals["pairs"] == PAIRS == sum(totals["counts"].values())
@@ -73,6 +78,7 @@ def test_collect_writes_shards_and_a_manifest_whose_counts_add_up(dataset):
         assert totals["counts"][name] == sum(e["counts"][name] for e in m["shards"])
     assert totals["bytes"] == sum(e["bytes"] for e in m["shards"])
     assert m["config"] == json.loads(json.dumps(TINY.to_dict()))
+    assert m["stream_version"] == shards.STREAM_VERSION and m["layout"]["compression"] == "depth"
     records = list(shards.read_shard(directory, m["shards"][0], m["layout"]))
     counts = {n: sum(vo_pairs.ACTION_NAMES[r.action] == n for r in records) for n in vo_pairs.ACTION_NAMES.values()}
     assert counts == m["shards"][0]["counts"]
@@ -181,6 +187,60 @@ def test_a_manifest_of_another_config_seed_or_size_is_refused(dataset, tmp_path)
         PairShardDataset(root, "train")
 
 
+def test_compression_is_lossless_and_format_1_datasets_still_read(dataset, tmp_path):
+    reference = InMemoryPairs(dataset, "train")  # the default: depth gzipped
+    sizes = {"depth": _manifest(dataset)["shards"][0]["bytes"]}
+    for compression in ("none", "all"):
+        config = replace(TINY, vo_data=replace(TINY.vo_data, compression=compression))
+        m = collect(tmp_path / compression, "train", 20, config, seed=SEED, workers=0, progress=False)
+        sizes[compression] = m["shards"][0]["bytes"]
+        got = InMemoryPairs(tmp_path / compression, "train", config=TINY)  # compression is storage: TINY matches
+        for field in ("rgb_t", "rgb_t1", "depth_t", "depth_t1", "action", "egomotion"):
+            assert torch.equal(getattr(got, field), getattr(reference, field)[:20]), (compression, field)
+        assert got.keys == reference.keys[:20]
+    assert sizes["none"] == shards.shard_bytes(TINY, 20) > sizes["depth"] > sizes["all"]
+    # A format 1 manifest, as mapless wrote it before compression and stream versions existed.
+    directory = tmp_path / "none" / "train"
+    old = _manifest(tmp_path / "none")
+    old["version"] = 1
+    del old["stream_version"], old["config"]["vo_data"]["compression"], old["layout"]["compression"]
+    old["layout"]["members"] = ["rgb_t", "depth_t", "rgb_t1", "depth_t1", "json"]
+    old["layout"]["bytes_per_pair"] = old["layout"].pop("uncompressed_bytes_per_pair")
+    (directory / "manifest.json").write_text(json.dumps(old))
+    got = InMemoryPairs(tmp_path / "none", "train", config=TINY)
+    assert torch.equal(got.depth_t1, reference.depth_t1[:20]) and got.keys == reference.keys[:20]
+    assert _keys(PairShardDataset(tmp_path / "none", "train", config=TINY, shuffle_buffer=0)) == reference.keys[:20]
+    with pytest.raises(PairDataError, match=r"member k\.depth_t\.npy\.gz is not valid gzip"):
+        shards._gunzip(b"not gzip", directory / "s.tar", "k.depth_t.npy.gz")
+
+
+def test_resuming_a_collection_of_another_stream_version_or_compression_is_refused(dataset, tmp_path):
+    root = _copy(dataset, tmp_path)
+    directory = root / "train"
+    manifest = directory / "manifest.json"
+    partial = _manifest(dataset)
+    partial["shards"] = partial["shards"][:2]
+    del partial["stream_version"]  # written by stream version 1
+    manifest.write_text(json.dumps(partial))
+    written = manifest.read_bytes()
+    version = rf"{re.escape(str(directory))}: .*stream version 1 .*stream version {shards.STREAM_VERSION}"
+    with pytest.raises(PairDataError, match=version):
+        collect(root, "train", PAIRS, TINY, seed=SEED, workers=0, progress=False)
+    assert manifest.read_bytes() == written and len(list(directory.glob("shard-*"))) == 3
+    complete = _manifest(dataset)
+    del complete["stream_version"]
+    manifest.write_text(json.dumps(complete))
+    assert collect(root, "train", PAIRS, TINY, seed=SEED, workers=0, progress=False)["complete"]  # nothing to add
+    with pytest.raises(PairDataError, match=version):  # growing it would mix
+        collect(root, "train", PAIRS + 1, TINY, seed=SEED, workers=0, progress=False)
+    partial = _manifest(dataset)
+    partial["shards"] = partial["shards"][:2]
+    manifest.write_text(json.dumps(partial))
+    raw = replace(TINY, vo_data=replace(TINY.vo_data, compression="none"))
+    with pytest.raises(PairDataError, match=rf"{re.escape(str(directory))}: .*compression 'depth', asked for 'none'"):
+        collect(root, "train", PAIRS, raw, seed=SEED, workers=0, progress=False)
+
+
 def test_every_pair_once_per_epoch_across_dataloader_workers_and_ranks(dataset):
     everything = set(InMemoryPairs(dataset, "train").keys)
     assert len(everything) == PAIRS
@@ -229,6 +289,66 @@ def test_stored_pairs_equal_a_replay_of_the_env(dataset):
         assert np.array_equal(sample["rgb_t1"].numpy(), after["rgb"])
         assert np.abs(sample["depth_t"].numpy() - obs["depth"]).max() <= scale
         assert np.abs(sample["depth_t1"].numpy() - after["depth"]).max() <= scale
+
+
+def _every_step_pairs(config, split, stream, name, n, oracle_cls=HeuristicPlanner):
+    """The first ``n`` pairs of a stream as stream version 1 made them: every step rendered, the oracle given the
+    observation, the keep decision drawn after the step; (obs, after, action, egomotion, episode id, t) each."""
+    out = []
+    fraction = config.vo_data.fraction(split)
+    for block in itertools.count():
+        _, episodes, seeds = vo_pairs.house_block(config, split, stream, block, name)
+        if not episodes:
+            continue
+        env = PointNavEnv(config, episodes)
+        oracle = oracle_cls(env)
+        try:
+            for i, env_seed in enumerate(seeds):
+                keep = np.random.default_rng([*stream, block, i])
+                obs, _ = env.reset(seed=env_seed, options={"episode_index": i})
+                done, t = False, 0
+                while not done:
+                    action = oracle.act(obs)
+                    after, _, terminated, truncated, info = env.step(action)
+                    done = terminated or truncated
+                    if action != STOP and keep.random() < fraction:
+                        out.append((obs, after, action, info["egomotion"], info["episode_id"], t))
+                        if len(out) == n:
+                            return out
+                    obs, t = after, t + 1
+        finally:
+            env.close()
+
+
+def _counting(method, calls):
+    def wrapped(self, *args, **kwargs):
+        calls.append(args)
+        return method(self, *args, **kwargs)
+    return wrapped
+
+
+@pytest.mark.parametrize("split", ["train", "val"])
+def test_the_stream_renders_only_kept_frames_and_yields_the_every_step_pairs(split, monkeypatch):
+    calls = []
+    monkeypatch.setattr(Renderer, "render", _counting(Renderer.render, calls))
+    n = 30
+    stream, name = vo_pairs.offline_stream(SEED, split, 0)
+    reference = _every_step_pairs(TINY, split, stream, name, n)
+    every_step = len(calls)
+    calls.clear()
+    with contextlib.closing(vo_pairs.pair_stream(TINY, split, stream, name)) as records:
+        got = list(itertools.islice(records, n))
+    for record, (obs, after, action, egomotion, episode_id, t) in zip(got, reference, strict=True):
+        assert (record.action, record.episode_id, record.step) == (action, episode_id, t)
+        assert np.array_equal(record.egomotion, egomotion)
+        for mine, theirs in ((record.rgb_t, obs["rgb"]), (record.depth_t, obs["depth"]),
+                             (record.rgb_t1, after["rgb"]), (record.depth_t1, after["depth"])):
+            assert mine.dtype == theirs.dtype and np.array_equal(mine, theirs)
+    # Rendered: frames t and t + 1 of every kept step t, each once.
+    needed = {(r.episode_id, t) for r in got for t in (r.step, r.step + 1)}
+    assert len(calls) == len(needed)
+    if split == "train":  # keep fraction 0.2: about 1 - 0.8^2 = 36 % of the frames
+        assert len(calls) < 0.6 * every_step, (len(calls), every_step)
 
 
 @pytest.mark.parametrize("split, pairs", [("train", 120), ("val", 240)])

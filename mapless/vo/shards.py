@@ -2,37 +2,52 @@
 
 **Shards.** Shard k of split s with seed S is the first ``pairs_per_shard`` pairs of the stream keyed
 (S, 0, s, k) (the last shard of a collection holds the remainder, a prefix of the same stream): self-contained,
-deterministic, byte-identical on every rerun. A shard is an uncompressed POSIX (ustar) tar, WebDataset-style,
-five members per pair, in order::
+deterministic, byte-identical on every rerun (for one zlib build, recorded in the manifest). A shard is a POSIX
+(ustar) tar, WebDataset-style, five members per pair, in order::
 
-    {key}.rgb_t.npy     (H, W, 3) uint8, frame t
-    {key}.depth_t.npy   (H, W, 1) uint16 = round(65535 d / d_max) ('uint16' encoding) or float32 d ('float32')
-    {key}.rgb_t1.npy    frame t+1
-    {key}.depth_t1.npy
-    {key}.json          {"action": env id, "egomotion": [dx, dy, dz, dyaw] float64, "scene_id", "episode_id",
-                         "step": t}
+    {key}.rgb_t.npy       (H, W, 3) uint8, frame t
+    {key}.depth_t.npy.gz  (H, W, 1) uint16 = round(65535 d / d_max) ('uint16' encoding) or float32 d ('float32')
+    {key}.rgb_t1.npy      frame t+1
+    {key}.depth_t1.npy.gz
+    {key}.json            {"action": env id, "egomotion": [dx, dy, dz, dyaw] float64, "scene_id", "episode_id",
+                           "step": t}
 
 with ``key = {split}-s{k:05d}-{i:06d}``. Depth d is the observation (normalized to [0, 1] when the camera
 normalizes, d_max = 1, else metres, d_max = max_depth_m); uint16 storage errs by at most d_max / 131070 (0.076 mm
-over the 9.9 m normalized range, far below the Redwood noise). Shards are not compressed: zlib level 6 would
-shrink a cpu shard to 68 % (measured; the camera noise is incompressible) for a decompression in every reader.
+over the 9.9 m normalized range, far below the Redwood noise).
+
+**Compression** (``VODataConfig.compression``, lossless): a ``.npy.gz`` member is the ``.npy`` gzipped at level
+``GZIP_LEVEL`` (WebDataset decoders gunzip ``.gz`` members). 'depth' (the default) gzips the depth frames,
+'all' the RGB frames too, 'none' neither (format version 1's members). Measured on 1000 cpu train pairs (seed 0):
+a depth frame shrinks from 28.9 KB to 9.2 KB (32 %: the Redwood model quantizes disparity, so a frame holds a
+few hundred distinct values), an RGB frame only to 92 % (the per-pixel Gaussian noise is incompressible; PNG,
+sub-filters and lzma do no better than 89 %), so a pair takes ~108 KB with 'depth', ~101 KB with 'all' and
+148.5 KB with 'none'. Gunzipping costs ~0.2 ms per depth frame and ~0.5 ms per RGB frame on one core
+(``mapless bench vo`` reports the read rate). Storing a frame shared by consecutive kept pairs once would save
+another ~7 % at the train fraction (15 % of train pairs share their first frame with the pair before) and is
+not done: a pair would no longer be a self-contained group of members.
+
 Shards are written to a unique temporary file (``mapless.atomic``), fsynced, then renamed to ``shard-{k:05d}.tar``:
 a shard file is complete or absent.
 
-**Manifest** ``{root}/{split}/manifest.json``, rewritten atomically after every shard: format and version, split,
-seed, requested ``num_pairs``, ``pairs_per_shard``, the whole ``Config.to_dict()``, the layout (shapes, dtypes,
-depth scale), software versions, one entry per finished shard (name, index, pairs, counts per action, sha256,
+**Manifest** ``{root}/{split}/manifest.json``, rewritten atomically after every shard: format and version, the pair
+stream version (``STREAM_VERSION``), split, seed, requested ``num_pairs``, ``pairs_per_shard``, the whole
+``Config.to_dict()``, the layout (shapes, dtypes, depth scale, compression, member names), software versions, one entry per finished shard (name, index, pairs, counts per action, sha256,
 bytes, episodes and non-STOP steps run, houses used) and totals (pairs, counts, bytes, bytes per pair). A dataset
-matches a config when the ``DATA_FIELDS`` of both agree (the fields that change what a pair is; the VO model,
-training and preset name may differ).
+matches a config when the ``DATA_FIELDS`` of both agree apart from ``STORAGE_FIELDS`` (the fields that change what a
+pair is; the VO model, training, preset name and compression may differ). Format version 1 manifests (no
+compression, no stream version: stream version 1) are read as they are.
 
 **Collection** (``collect``) is resumable: a listed shard whose file has the listed size and sha256 is kept; any
 other shard (unlisted, a left-over temporary file, a file without entry because the process died between rename and
 manifest update, a damaged file) is regenerated from scratch, which by determinism gives the bytes an
-uninterrupted run would have written: no pair is lost or duplicated. Whole shards go to ``workers`` spawned
+uninterrupted run would have written: no pair is lost or duplicated. A collection that would need new shards is
+refused (PairDataError naming the folder) when its manifest has another stream version or compression than this
+code and config would write, rather than mixed; a complete one is left as it is. Whole shards go to ``workers`` spawned
 processes (no GL context is created in the parent); ``workers=0`` runs in this process.
 
-**Storage** (``bytes_per_pair``, exact for procedural scene ids; ``storage_table``), uint16 depth at camera size:
+**Storage** without compression (``bytes_per_pair``, exact for procedural scene ids; ``storage_table``), uint16
+depth at camera size (with the default depth compression a cpu pair takes ~108 KB, measured, above):
 
 ==========  ========  ===============  ================  =============
 preset      frames    bytes per pair   GB per 1M pairs   shard
@@ -42,8 +57,8 @@ cpu         160x90    148,480          148.5             1000 pairs, 148 MB
 paper       640x360   2,309,120        2,309             250 pairs, 577 MB
 ==========  ========  ===============  ================  =============
 
-The paper's code stored 1.63M pairs in 592 GB (363 KB per pair); 1.63M pairs here take 242 GB at cpu size and
-3.76 TB at paper size (camera resolution, not the VO input's 180x320, which would be a quarter).
+The paper's code stored 1.63M pairs in 592 GB (363 KB per pair); 1.63M pairs here take 242 GB at cpu size
+uncompressed (~176 GB with depth compression) and 3.76 TB at paper size (camera resolution, not the VO input's 180x320, which would be a quarter).
 
 """
 
@@ -60,6 +75,7 @@ import math
 import os
 import sys
 import tarfile
+import zlib
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -89,15 +105,33 @@ from mapless.vo.pairs import (
 )
 
 FORMAT = "mapless-vo-pairs"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: layout names its compression and member names (1: plain .npy members, read as compression 'none')."""
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
+
+STREAM_VERSION = 2
+"""Version of the pair streams (``mapless.vo.pairs``) a manifest's shards were cut from: 1 rendered every step
+(manifests without the field), 2 renders only the frames of kept steps and yields the same pairs as 1 for a seed
+(tests/test_vo_data.py). Bump it when trajectories, keep draws or frame noise change: ``collect`` refuses to add
+shards to a collection of another stream version."""
+
+GZIP_LEVEL = 6
+"""zlib level of ``.npy.gz`` members (1 makes depth members 10 % larger, 9 is no smaller)."""
 
 DATA_FIELDS = ("agent", "motion", "actuation", "camera", "sensor_noise", "navgrid", "task", "episodes", "houses",
                "vo_data")
 """The ``Config`` fields that determine what a pair is; a dataset and a config match when these agree."""
 
+STORAGE_FIELDS = ("vo_data.compression",)
+"""Dotted fields under ``DATA_FIELDS`` that change how pairs are stored, not what they are (ignored by
+``check_config``; a resumed collection must keep them)."""
+
 FRAME_MEMBERS = ("rgb_t", "depth_t", "rgb_t1", "depth_t1")
 """The .npy members of a pair, in tar order; the .json member follows."""
+
+COMPRESSED = {"none": (), "depth": ("depth_t", "depth_t1"), "all": FRAME_MEMBERS}
+"""The frame members each ``VODataConfig.compression`` gzips."""
 
 TAR_BLOCK = 512
 TAR_RECORD = 20 * TAR_BLOCK
@@ -117,8 +151,9 @@ def _member_bytes(size: int) -> int:
 
 
 def bytes_per_pair(config: Config) -> int:
-    """Bytes one pair takes in a shard at the config's camera size and depth encoding (tar headers and padding
-    included; exact while the JSON metadata fits one 512-byte block, as it does for procedural scene ids)."""
+    """Bytes one uncompressed pair (compression 'none') takes in a shard at the config's camera size and depth
+    encoding (tar headers and padding included; exact while the JSON metadata fits one 512-byte block, as it does
+    for procedural scene ids). Compressed pairs take a data-dependent amount less (module docstring)."""
     h, w = config.camera.height, config.camera.width
     depth_dtype = np.uint16 if config.vo_data.depth_encoding == "uint16" else np.float32
     rgb = _member_bytes(_npy_bytes((h, w, 3), np.uint8))
@@ -127,7 +162,8 @@ def bytes_per_pair(config: Config) -> int:
 
 
 def shard_bytes(config: Config, pairs: int) -> int:
-    """Size of a shard of ``pairs`` pairs: the members, two zero blocks, padded to a 10240-byte record."""
+    """Size of an uncompressed shard of ``pairs`` pairs: the members, two zero blocks, padded to a 10240-byte
+    record."""
     return math.ceil((pairs * bytes_per_pair(config) + 2 * TAR_BLOCK) / TAR_RECORD) * TAR_RECORD
 
 
@@ -165,14 +201,30 @@ def _npy(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _record_members(record: PairRecord, encoding: str, scale: float) -> list[tuple[str, bytes]]:
+def member_names(compression: str) -> list[str]:
+    """The member suffixes of a pair in tar order (``{key}.{suffix}``): '.npy' frames, '.npy.gz' where
+    ``compression`` gzips them, then 'json'."""
+    return [f"{part}.npy.gz" if part in COMPRESSED[compression] else f"{part}.npy" for part in FRAME_MEMBERS] + ["json"]
+
+
+def _layout_compression(layout: dict[str, Any], path: Path) -> str:
+    """The compression of a manifest layout ('none' for format version 1, which has none)."""
+    compression = layout.get("compression", "none")
+    if compression not in COMPRESSED:
+        raise PairDataError(f"{path}: unknown compression {compression!r} in the layout")
+    return compression
+
+
+def _record_members(record: PairRecord, encoding: str, scale: float, compression: str) -> list[tuple[str, bytes]]:
     frames = {
         "rgb_t": record.rgb_t, "depth_t": encode_depth(record.depth_t, encoding, scale),
         "rgb_t1": record.rgb_t1, "depth_t1": encode_depth(record.depth_t1, encoding, scale),
     }
     meta = {"action": record.action, "egomotion": [float(v) for v in record.egomotion],
             "scene_id": record.scene_id, "episode_id": record.episode_id, "step": record.step}
-    members = [(f"{record.key}.{part}.npy", _npy(frames[part])) for part in FRAME_MEMBERS]
+    gzipped = COMPRESSED[compression]
+    members = [(f"{record.key}.{name}", zlib.compress(_npy(frames[part]), GZIP_LEVEL, wbits=31) if part in gzipped
+                else _npy(frames[part])) for part, name in zip(FRAME_MEMBERS, member_names(compression))]
     members.append((f"{record.key}.json", json.dumps(meta, sort_keys=True).encode()))
     return members
 
@@ -189,13 +241,13 @@ def write_shard(
     directory = Path(directory)
     stream, name = offline_stream(seed, split, index)
     path = directory / shard_name(index)
-    encoding, scale = config.vo_data.depth_encoding, depth_scale(config)
+    encoding, scale, compression = config.vo_data.depth_encoding, depth_scale(config), config.vo_data.compression
     stats = StreamStats()
     counts = {n: 0 for n in ACTION_NAMES.values()}
     with contextlib.closing(pair_stream(config, split, stream, name, stats)) as records, atomic_file(path) as f:
         with tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
             for record in itertools.islice(records, pairs):
-                for member, data in _record_members(record, encoding, scale):
+                for member, data in _record_members(record, encoding, scale, compression):
                     _tar_member(tar, member, data)
                 counts[ACTION_NAMES[record.action]] += 1
     fsync_dir(directory)
@@ -217,17 +269,18 @@ def _layout(config: Config) -> dict[str, Any]:
     h, w = config.camera.height, config.camera.width
     depth_dtype = "uint16" if config.vo_data.depth_encoding == "uint16" else "float32"
     return {"rgb": {"shape": [h, w, 3], "dtype": "uint8"}, "depth": {"shape": [h, w, 1], "dtype": depth_dtype},
-            "depth_scale": depth_scale(config), "members": [*FRAME_MEMBERS, "json"],
-            "bytes_per_pair": bytes_per_pair(config)}
+            "depth_scale": depth_scale(config), "compression": config.vo_data.compression,
+            "members": member_names(config.vo_data.compression), "uncompressed_bytes_per_pair": bytes_per_pair(config)}
 
 
 def _versions() -> dict[str, str]:
     return {"mapless": __version__, "numpy": np.__version__, "torch": torch.__version__,
-            "python": sys.version.split()[0]}
+            "python": sys.version.split()[0], "zlib": zlib.ZLIB_RUNTIME_VERSION}
 
 
 def _new_manifest(split: str, num_pairs: int, config: Config, seed: int) -> dict[str, Any]:
-    return {"format": FORMAT, "version": FORMAT_VERSION, "split": split, "seed": seed, "num_pairs": num_pairs,
+    return {"format": FORMAT, "version": FORMAT_VERSION, "stream_version": STREAM_VERSION, "split": split,
+            "seed": seed, "num_pairs": num_pairs,
             "pairs_per_shard": config.vo_data.pairs_per_shard, "config": plain(config.to_dict()),
             "layout": _layout(config), "software": _versions(), "shards": [], "totals": {}, "complete": False}
 
@@ -263,21 +316,28 @@ def load_manifest(directory: str | Path) -> dict[str, Any]:
         raise PairDataError(f"{path}: not valid JSON ({err})") from err
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise PairDataError(f"{path}: not a {FORMAT} manifest")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise PairDataError(f"{path}: format version {manifest.get('version')!r}, this mapless reads {FORMAT_VERSION}")
+    if manifest.get("version") not in READABLE_VERSIONS:
+        raise PairDataError(f"{path}: format version {manifest.get('version')!r}, this mapless reads "
+                            f"{' and '.join(map(str, READABLE_VERSIONS))}")
     for key in ("split", "seed", "num_pairs", "config", "layout", "shards"):
         if key not in manifest:
             raise PairDataError(f"{path}: no {key!r}")
     for i, entry in enumerate(manifest["shards"]):
         if not isinstance(entry, dict) or any(k not in entry for k in ("name", "index", "pairs", "sha256", "bytes")):
             raise PairDataError(f"{path}: shard entry {i} lacks name, index, pairs, sha256 or bytes")
+    _layout_compression(manifest["layout"], path)
     return manifest
+
+
+def stream_version(manifest: dict[str, Any]) -> int:
+    """The pair stream version a manifest's shards come from (1 where the manifest predates the field)."""
+    return manifest.get("stream_version", 1)
 
 
 def check_config(manifest: dict[str, Any], config: Config, path: str | Path) -> None:
     """PairDataError naming ``path`` and the differing fields unless the manifest's ``DATA_FIELDS`` match."""
-    diffs = config_differences(data_config(manifest["config"]), data_config(config), saved_name="in the manifest",
-                               current_name="requested")
+    diffs = config_differences(data_config(manifest["config"]), data_config(config), STORAGE_FIELDS,
+                               saved_name="in the manifest", current_name="requested")
     if diffs:
         shown = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
         raise PairDataError(f"{path}: pairs were collected with another config ({shown})")
@@ -303,6 +363,22 @@ def _shard_intact(path: Path, entry: dict[str, Any]) -> str | None:
     if _sha256(path) != entry["sha256"]:
         return "sha256 differs from the manifest"
     return None
+
+
+def _check_appendable(directory: Path, manifest: dict[str, Any], config: Config) -> None:
+    """PairDataError naming ``directory`` unless shards this code writes with ``config`` may join the collection
+    of ``manifest``: the same pair stream version and compression (a mixed collection would hold two streams or two
+    member layouts)."""
+    found = stream_version(manifest)
+    if found != STREAM_VERSION:
+        raise PairDataError(f"{directory}: a collection of pair stream version {found} (written by an older mapless); "
+                            f"this mapless writes stream version {STREAM_VERSION} and does not mix them: collect "
+                            "into another directory")
+    compression = _layout_compression(manifest["layout"], directory / MANIFEST)
+    if compression != config.vo_data.compression:
+        raise PairDataError(f"{directory}: shards stored with compression {compression!r}, asked for "
+                            f"{config.vo_data.compression!r}; resume with compression {compression!r} or collect "
+                            "into another directory")
 
 
 def _init_worker() -> None:
@@ -345,7 +421,8 @@ def collect(
     Shards are ``ceil(num_pairs / pairs_per_shard)``, each generated whole by one of ``workers`` spawned processes
     (0: in this process). Intact listed shards are kept, everything else is regenerated (module docstring). A
     directory collected with another seed, split or data config, or holding more pairs than asked, raises
-    PairDataError naming its manifest. Progress goes to stderr.
+    PairDataError naming its manifest; one that needs new shards but was written with another stream version or
+    compression raises PairDataError naming the folder, before anything is written. Progress goes to stderr.
     """
     if split not in SPLITS:
         raise MaplessError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
@@ -380,10 +457,12 @@ def collect(
                 kept.append(entry)
             else:
                 print(f"{directory / entry['name']}: {problem}; regenerating", file=sys.stderr)
-        manifest["shards"] = kept
-        _write_manifest(directory, manifest)
         done = {e["index"] for e in kept}
         jobs = [(k, pairs) for k, pairs in wanted.items() if k not in done]
+        if jobs:
+            _check_appendable(directory, manifest, config)
+        manifest["shards"] = kept
+        _write_manifest(directory, manifest)
         with tqdm(total=num_pairs, initial=sum(e["pairs"] for e in kept), unit="pair", desc=f"collect {split}",
                   file=sys.stderr, disable=not progress) as bar:
             for entry in _run_shards(directory, config, split, seed, jobs, workers):
@@ -446,14 +525,22 @@ def _load_array(data: bytes, path: Path, member: str, spec: dict[str, Any]) -> n
     return array
 
 
+def _gunzip(data: bytes, path: Path, member: str) -> bytes:
+    try:
+        return zlib.decompress(data, wbits=31)
+    except zlib.error as err:
+        raise PairDataError(f"{path}: member {member} is not valid gzip ({err})") from err
+
+
 def _decode_pair(key: str, parts: dict[str, bytes], path: Path, layout: dict[str, Any]) -> PairRecord:
-    expected = {f"{p}.npy" for p in FRAME_MEMBERS} | {"json"}
-    if set(parts) != expected:
-        raise PairDataError(f"{path}: pair {key} has members {sorted(parts)}, expected {sorted(expected)}")
+    names = member_names(_layout_compression(layout, path))
+    if set(parts) != set(names):
+        raise PairDataError(f"{path}: pair {key} has members {sorted(parts)}, expected {sorted(names)}")
     frames = {}
-    for part in FRAME_MEMBERS:
+    for part, name in zip(FRAME_MEMBERS, names):
         spec = layout["rgb"] if part.startswith("rgb") else layout["depth"]
-        frames[part] = _load_array(parts[f"{part}.npy"], path, f"{key}.{part}.npy", spec)
+        data = _gunzip(parts[name], path, f"{key}.{name}") if name.endswith(".gz") else parts[name]
+        frames[part] = _load_array(data, path, f"{key}.{name}", spec)
     try:
         meta = json.loads(parts["json"])
         action = int(meta["action"])
