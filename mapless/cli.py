@@ -575,6 +575,8 @@ COMMANDS = [
         config_arg("--families", "vo_data.families", "house families, comma-separated (default: apartment)",
                    type=family_list),
         REDWOOD_TABLE,
+        config_arg("--compression", "vo_data.compression", "gzip shard members losslessly: depth (default, 108 KB "
+                   "a cpu pair), all (RGB too, 101 KB), none (148 KB)", choices=("none", "depth", "all")),
         arg("--seed", type=non_negative_int, default=0, help="collection seed (default: 0)"),
     ], cmd_vo_collect),
     Command(("vo", "train"), "train the VO model on collected pairs (resumes from OUT/last.pt)", [

@@ -19,8 +19,9 @@ def test_bench_vo_tiny_keys_and_positive_numbers():
     assert result["num_workers"] == 1 and result["warmup_steps"] == WARMUP_STEPS and result["warmup_excluded"]
     assert result["batch_size"] == result["config"]["vo_train"]["batch_size"] and result["torch_threads"] >= 1
     assert result["static_num_workers"] == result["config"]["vo_train"]["num_workers"]
+    assert result["compression"] == result["config"]["vo_data"]["compression"]
     for key in ("in_memory_samples_per_s", "static_samples_per_s", "static_workers_samples_per_s",
-                "online_samples_per_s"):
+                "online_samples_per_s", "read_samples_per_s"):
         runs, median = result[key]["runs"], result[key]["median"]
         assert len(runs) == 2 and all(r > 0 for r in runs)
         assert min(runs) <= median <= max(runs)

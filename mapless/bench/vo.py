@@ -14,7 +14,10 @@ in every mode) fed by:
   parallel op of the step, which then waits for it. Without ``data_dir`` a train split of ``batch_size x
   (WARMUP_STEPS + steps x repeats)`` pairs is collected into a temporary directory first (the pairs the in-memory
   mode also uses), so no timed run crosses an epoch boundary;
-* ``online``: ``OnlinePairDataset`` (endless) through ``online_loader`` with ``num_workers`` spawned workers.
+* ``online``: ``OnlinePairDataset`` (endless) through ``online_loader`` with ``num_workers`` spawned workers;
+* ``read``: the ``static`` loader alone, no model: samples/s of reading, verifying, decoding (gunzipping the
+  ``.npy.gz`` members of a compressed split, ``layout.compression`` in the result) and collating, the rate the
+  shards can feed training at. Where it is far above ``in_memory`` the decoding costs training little.
 
 Each mode gets its own loader, built and warmed up by ``WARMUP_STEPS`` untimed steps (worker start-up, GL context,
 first shuffle-buffer fill and first-use allocations are **excluded**), then its ``repeats`` timed runs back to back;
@@ -103,6 +106,9 @@ def bench_vo(
         _log(f"[bench_vo] {preset}: static shards, {num_workers} workers ({repeats} x {steps} steps)")
         static_n = _measure(config, iter(make_loader(shards, batch, collate, num_workers, None, seed)), steps,
                             repeats, seed)
+        _log(f"[bench_vo] {preset}: reading the shards alone, {static_workers} workers ({repeats} x {steps} batches)")
+        read = _measure_reading(iter(make_loader(shards, batch, collate, static_workers, None, seed)), steps, repeats)
+        compression = shards.manifest["layout"].get("compression", "none")
 
     _log(f"[bench_vo] {preset}: online, {num_workers} spawned workers ({repeats} x {steps} steps)")
     online_data = OnlinePairDataset(config, "train", seed, shuffle_buffer=buffer)
@@ -132,6 +138,8 @@ def bench_vo(
         "static_samples_per_s": static,
         "static_workers_samples_per_s": static_n,
         "online_samples_per_s": online,
+        "read_samples_per_s": read,
+        "compression": compression,
         "ratio_static_to_in_memory": static["median"] / in_memory["median"],
         "ratio_static_workers_to_in_memory": static_n["median"] / in_memory["median"],
         "ratio_online_to_in_memory": online["median"] / in_memory["median"],
@@ -163,6 +171,21 @@ def _measure(config: Config, batches: Iterator, steps: int, repeats: int, seed: 
     run(WARMUP_STEPS)
     runs = [run(steps) for _ in range(repeats)]
     del batches  # shuts a DataLoader iterator's workers down
+    return {"median": statistics.median(runs), "runs": runs}
+
+
+def _measure_reading(batches: Iterator, steps: int, repeats: int) -> dict[str, Any]:
+    """Samples/s of drawing batches alone (no model): ``WARMUP_STEPS`` untimed, then ``repeats`` timed runs of
+    ``steps`` batches; median and all runs."""
+    def run(n: int) -> float:
+        samples = 0
+        start = time.perf_counter()
+        for _ in range(n):
+            samples += next(batches)[0].shape[0]
+        return samples / (time.perf_counter() - start)
+
+    run(WARMUP_STEPS)
+    runs = [run(steps) for _ in range(repeats)]
     return {"median": statistics.median(runs), "runs": runs}
 
 

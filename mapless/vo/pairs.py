@@ -15,8 +15,8 @@ and the env draws actuation noise from its own generator and one frame noise see
 not (``PointNavEnv`` "Deferred observations"). So the keep decision of step t is drawn before the step, and a frame
 is rendered only when a kept pair needs it: frame t for a kept step t (unless step t-1 was kept and rendered it),
 frame t+1 after it. Trajectories, keep decisions and every kept frame are the same as when each step was rendered
-(stream version 1, the code before this); at a keep fraction p about 1 - (1 - p)^2 of the frames are rendered
-(36 % for train, 94 % for val).
+(pair stream version 1; this is version 2, ``mapless.vo.shards.STREAM_VERSION``); at a keep fraction p about
+1 - (1 - p)^2 of the frames are rendered (36 % for train, 94 % for val).
 
 Depth is stored (``encode_depth``) as uint16 = round(65535 d / d_max) or float32; see ``mapless.vo.shards``.
 """
@@ -34,7 +34,7 @@ from mapless.actions import ACTION_NAMES as NAMES
 from mapless.actions import MOTION_ACTIONS, STOP
 from mapless.config import SPLITS, Config
 from mapless.errors import MaplessError
-from mapless.scenes.catalog import load_scene
+from mapless.scenes.catalog import SceneCache, load_scene
 from mapless.scenes.procedural import scene_id
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode, EpisodeError, generate_scene_episodes
@@ -101,17 +101,18 @@ def online_stream(seed: int, split: str, epoch: int, worker: int) -> tuple[tuple
 
 
 def house_block(
-    config: Config, split: str, stream: tuple[int, ...], block: int, name: str
+    config: Config, split: str, stream: tuple[int, ...], block: int, name: str, scenes: SceneCache | None = None
 ) -> tuple[str, list[Episode], list[int]]:
     """(scene id, episodes, env reset seeds) of house block ``block`` of a stream: a pure function of its arguments.
-    The episode list is empty when the house admits no episode (EpisodeError from the generator)."""
+    The episode list is empty when the house admits no episode (EpisodeError from the generator). The house comes
+    from ``scenes`` where given (so that the env running the episodes reuses it and its distance fields)."""
     data = config.vo_data
     rng = np.random.default_rng([*stream, block])
     start, _ = config.houses.seed_range(split)
     house = start + int(rng.integers(data.num_scenes(split)))
     family = data.families[int(rng.integers(len(data.families)))]
     sid = scene_id(family, house)
-    scene = load_scene(sid, config)
+    scene = scenes.get(sid) if scenes is not None else load_scene(sid, config)
     try:
         episodes = generate_scene_episodes(scene, data.episodes_per_house, config.episodes,
                                            config.navgrid.island_radius_min_m, rng, id_prefix=f"{name}-h{block}-e")
@@ -133,13 +134,14 @@ def pair_stream(
     stats = stats if stats is not None else StreamStats()
     fraction = config.vo_data.fraction(split)
     count = 0
+    scenes = SceneCache(config)
     for block in itertools.count():
-        sid, episodes, seeds = house_block(config, split, stream, block, name)
+        sid, episodes, seeds = house_block(config, split, stream, block, name, scenes)
         if not episodes:
             stats.skipped_houses.append(sid)
             continue
         stats.houses.append(sid)
-        env = PointNavEnv(config, episodes, sensors=True, source=f"{name} house block {block}")
+        env = PointNavEnv(config, episodes, sensors=True, source=f"{name} house block {block}", scenes=scenes)
         try:
             oracle = _ORACLES[config.vo_data.oracle](env)
             for i, env_seed in enumerate(seeds):
