@@ -327,7 +327,7 @@ class VODataConfig:
     """Probability for val (and test) trajectories (paper: 75 %)."""
     pairs_per_shard: int = 250
     """Pairs per shard file (the paper preset's 250 keep its 640x360 shards near 1 GB; the cpu preset writes 1000,
-    ~100 MB at 160x90 with depth compression, 148 MB without: ``mapless.vo.shards.bytes_per_pair``)."""
+    109 MB at 160x90 with depth compression, 148 MB without: ``mapless.vo.shards.bytes_per_pair``)."""
     oracle: str = "planner"
     """Trajectory oracle: 'planner' (HeuristicPlanner, the paper's) or 'follower' (ShortestPathFollower)."""
     families: tuple[str, ...] = ("apartment",)
@@ -342,8 +342,8 @@ class VODataConfig:
     """Stored depth: 'uint16' = round(65535 d / d_max), d_max = 1 for normalized depth (else max_depth_m), maximum
     error d_max / 131070 (7.6e-6 of the range: 0.076 mm of the 9.9 m normalized range); 'float32' is exact."""
     compression: str = "depth"
-    """Lossless gzip of shard members (``mapless.vo.shards``): 'depth' (the depth frames: 99 KB instead of 148 KB
-    per cpu pair, decoded at ~0.2 ms a frame), 'all' (RGB too, which the camera noise leaves ~92 % of its size),
+    """Lossless gzip of shard members (``mapless.vo.shards``): 'depth' (the depth frames: 109 KB instead of 148 KB
+    per cpu pair, decoded at ~0.2 ms a frame), 'all' (RGB too, which the camera noise leaves at ~92 % of its size),
     'none' (plain .npy, the format before). Storage only: datasets that differ only here hold the same pairs."""
 
     def __post_init__(self) -> None:

@@ -18,36 +18,41 @@ over the 9.9 m normalized range, far below the Redwood noise).
 
 **Compression** (``VODataConfig.compression``, lossless): a ``.npy.gz`` member is the ``.npy`` gzipped at level
 ``GZIP_LEVEL`` (WebDataset decoders gunzip ``.gz`` members). 'depth' (the default) gzips the depth frames,
-'all' the RGB frames too, 'none' neither (format version 1's members). Measured on 1000 cpu train pairs (seed 0):
-a depth frame shrinks from 28.9 KB to 9.2 KB (32 %: the Redwood model quantizes disparity, so a frame holds a
-few hundred distinct values), an RGB frame only to 92 % (the per-pixel Gaussian noise is incompressible; PNG,
-sub-filters and lzma do no better than 89 %), so a pair takes ~108 KB with 'depth', ~101 KB with 'all' and
-148.5 KB with 'none'. Gunzipping costs ~0.2 ms per depth frame and ~0.5 ms per RGB frame on one core
-(``mapless bench vo`` reports the read rate). Storing a frame shared by consecutive kept pairs once would save
-another ~7 % at the train fraction (15 % of train pairs share their first frame with the pair before) and is
-not done: a pair would no longer be a self-contained group of members.
+'all' the RGB frames too, 'none' neither (format version 1's members). Measured on cpu train pairs (seed 0): a
+depth frame shrinks from 28.9 KB to 9.2 KB (32 %: the Redwood model quantizes disparity, so a frame holds a few
+hundred distinct values), an RGB frame only to 92 % (the per-pixel Gaussian noise is incompressible; PNG,
+sub-filters and lzma do no better than 89 %), so a pair takes 109.1 KB with 'depth' (2000 pairs collected),
+102.0 KB with 'all' and 148.5 KB with 'none'. Gunzipping costs ~0.2 ms per depth frame and ~0.5 ms per RGB frame
+on one core: reading a 'depth' shard takes ~1.3 ms of CPU per pair instead of ~0.85 ms (~500 instead of ~800
+pairs/s on the 2 loaded cores here, against the ~150 pairs/s cpu training consumes; ``mapless bench vo`` reports
+the read rate). Read in the training process (the cpu preset's ``num_workers=0``) those 0.45 ms are ~7 % of a
+training step's time per pair; 'none' avoids them. Storing a frame shared by consecutive kept pairs once would
+save another ~7 % at the train fraction (15 % of train pairs share their first frame with the pair before) and
+is not done: a pair would no longer be a self-contained group of members.
 
 Shards are written to a unique temporary file (``mapless.atomic``), fsynced, then renamed to ``shard-{k:05d}.tar``:
 a shard file is complete or absent.
 
 **Manifest** ``{root}/{split}/manifest.json``, rewritten atomically after every shard: format and version, the pair
 stream version (``STREAM_VERSION``), split, seed, requested ``num_pairs``, ``pairs_per_shard``, the whole
-``Config.to_dict()``, the layout (shapes, dtypes, depth scale, compression, member names), software versions, one entry per finished shard (name, index, pairs, counts per action, sha256,
-bytes, episodes and non-STOP steps run, houses used) and totals (pairs, counts, bytes, bytes per pair). A dataset
-matches a config when the ``DATA_FIELDS`` of both agree apart from ``STORAGE_FIELDS`` (the fields that change what a
-pair is; the VO model, training, preset name and compression may differ). Format version 1 manifests (no
-compression, no stream version: stream version 1) are read as they are.
+``Config.to_dict()``, the layout (shapes, dtypes, depth scale, compression, member names), software versions, one
+entry per finished shard (name, index, pairs, counts per action, sha256, bytes, episodes and non-STOP steps run,
+houses used) and totals (pairs, counts, bytes, bytes per pair). A dataset matches a config when the
+``DATA_FIELDS`` of both agree apart from ``STORAGE_FIELDS`` (the fields that change what a pair is; the VO model,
+training, preset name and compression may differ). Format version 1 manifests (no compression, no stream version:
+stream version 1) are read as they are: their pairs are the pairs of stream version 2.
 
 **Collection** (``collect``) is resumable: a listed shard whose file has the listed size and sha256 is kept; any
 other shard (unlisted, a left-over temporary file, a file without entry because the process died between rename and
 manifest update, a damaged file) is regenerated from scratch, which by determinism gives the bytes an
 uninterrupted run would have written: no pair is lost or duplicated. A collection that would need new shards is
-refused (PairDataError naming the folder) when its manifest has another stream version or compression than this
-code and config would write, rather than mixed; a complete one is left as it is. Whole shards go to ``workers`` spawned
-processes (no GL context is created in the parent); ``workers=0`` runs in this process.
+refused (PairDataError naming the folder and both values) when its manifest has another stream version or
+compression than this code and config would write, rather than mixed; a complete one is left as it is. Whole
+shards go to ``workers`` spawned processes (no GL context is created in the parent); ``workers=0`` runs in this
+process.
 
 **Storage** without compression (``bytes_per_pair``, exact for procedural scene ids; ``storage_table``), uint16
-depth at camera size (with the default depth compression a cpu pair takes ~108 KB, measured, above):
+depth at camera size (with the default depth compression a cpu pair takes 109 KB, measured, above):
 
 ==========  ========  ===============  ================  =============
 preset      frames    bytes per pair   GB per 1M pairs   shard
@@ -58,7 +63,8 @@ paper       640x360   2,309,120        2,309             250 pairs, 577 MB
 ==========  ========  ===============  ================  =============
 
 The paper's code stored 1.63M pairs in 592 GB (363 KB per pair); 1.63M pairs here take 242 GB at cpu size
-uncompressed (~176 GB with depth compression) and 3.76 TB at paper size (camera resolution, not the VO input's 180x320, which would be a quarter).
+uncompressed (178 GB with depth compression) and 3.76 TB at paper size (camera resolution, not the VO input's
+180x320, which would be a quarter).
 
 """
 
