@@ -10,6 +10,14 @@ episode. A *pair stream* runs house after house: house block b draws a house uni
 episodes there with Habitat's generator rules and runs them; everything is seeded from (stream key, b), so a
 stream is a pure function of its key and the config.
 
+**Rendering only what is kept.** The oracles act on ground-truth state (pose, distance field), never on images,
+and the env draws actuation noise from its own generator and one frame noise seed per state whether it renders or
+not (``PointNavEnv`` "Deferred observations"). So the keep decision of step t is drawn before the step, and a frame
+is rendered only when a kept pair needs it: frame t for a kept step t (unless step t-1 was kept and rendered it),
+frame t+1 after it. Trajectories, keep decisions and every kept frame are the same as when each step was rendered
+(pair stream version 1; this is version 2, ``mapless.vo.shards.STREAM_VERSION``); at a keep fraction p about
+1 - (1 - p)^2 of the frames are rendered (36 % for train, 94 % for val).
+
 Depth is stored (``encode_depth``) as uint16 = round(65535 d / d_max) or float32; see ``mapless.vo.shards``.
 """
 
@@ -26,7 +34,7 @@ from mapless.actions import ACTION_NAMES as NAMES
 from mapless.actions import MOTION_ACTIONS, STOP
 from mapless.config import SPLITS, Config
 from mapless.errors import MaplessError
-from mapless.scenes.catalog import load_scene
+from mapless.scenes.catalog import SceneCache, load_scene
 from mapless.scenes.procedural import scene_id
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import Episode, EpisodeError, generate_scene_episodes
@@ -93,17 +101,18 @@ def online_stream(seed: int, split: str, epoch: int, worker: int) -> tuple[tuple
 
 
 def house_block(
-    config: Config, split: str, stream: tuple[int, ...], block: int, name: str
+    config: Config, split: str, stream: tuple[int, ...], block: int, name: str, scenes: SceneCache | None = None
 ) -> tuple[str, list[Episode], list[int]]:
     """(scene id, episodes, env reset seeds) of house block ``block`` of a stream: a pure function of its arguments.
-    The episode list is empty when the house admits no episode (EpisodeError from the generator)."""
+    The episode list is empty when the house admits no episode (EpisodeError from the generator). The house comes
+    from ``scenes`` where given (so that the env running the episodes reuses it and its distance fields)."""
     data = config.vo_data
     rng = np.random.default_rng([*stream, block])
     start, _ = config.houses.seed_range(split)
     house = start + int(rng.integers(data.num_scenes(split)))
     family = data.families[int(rng.integers(len(data.families)))]
     sid = scene_id(family, house)
-    scene = load_scene(sid, config)
+    scene = scenes.get(sid) if scenes is not None else load_scene(sid, config)
     try:
         episodes = generate_scene_episodes(scene, data.episodes_per_house, config.episodes,
                                            config.navgrid.island_radius_min_m, rng, id_prefix=f"{name}-h{block}-e")
@@ -125,46 +134,53 @@ def pair_stream(
     stats = stats if stats is not None else StreamStats()
     fraction = config.vo_data.fraction(split)
     count = 0
+    scenes = SceneCache(config)
     for block in itertools.count():
-        sid, episodes, seeds = house_block(config, split, stream, block, name)
+        sid, episodes, seeds = house_block(config, split, stream, block, name, scenes)
         if not episodes:
             stats.skipped_houses.append(sid)
             continue
         stats.houses.append(sid)
-        env = PointNavEnv(config, episodes, sensors=True, source=f"{name} house block {block}")
+        env = PointNavEnv(config, episodes, sensors=True, source=f"{name} house block {block}", scenes=scenes)
         try:
             oracle = _ORACLES[config.vo_data.oracle](env)
             for i, env_seed in enumerate(seeds):
                 keep = np.random.default_rng([*stream, block, i])
-                for obs, after, action, info, t in _episode_steps(env, oracle, i, env_seed, stats):
-                    if keep.random() < fraction:
-                        yield PairRecord(
-                            key=f"{name}-{count:06d}", rgb_t=obs["rgb"], depth_t=obs["depth"], rgb_t1=after["rgb"],
-                            depth_t1=after["depth"], action=int(action),
-                            egomotion=np.asarray(info["egomotion"], dtype=np.float64).copy(),
-                            scene_id=info["scene_id"], episode_id=info["episode_id"], step=t,
-                        )
-                        count += 1
+                for obs, after, action, info, t in _kept_steps(env, oracle, i, env_seed, keep, fraction, stats):
+                    yield PairRecord(
+                        key=f"{name}-{count:06d}", rgb_t=obs["rgb"], depth_t=obs["depth"], rgb_t1=after["rgb"],
+                        depth_t1=after["depth"], action=int(action),
+                        egomotion=np.asarray(info["egomotion"], dtype=np.float64).copy(),
+                        scene_id=info["scene_id"], episode_id=info["episode_id"], step=t,
+                    )
+                    count += 1
         finally:
             env.close()
 
 
-def _episode_steps(env: PointNavEnv, oracle: Any, index: int, seed: int,
-                   stats: StreamStats) -> Iterator[tuple[dict, dict, int, dict, int]]:
-    """The non-STOP steps ``(obs before, obs after, action, info, t)`` of episode ``index`` driven by ``oracle``
-    from ``reset(seed=seed)``; counts the episode and its steps in ``stats``."""
-    obs, _ = env.reset(seed=seed, options={"episode_index": index})
+def _kept_steps(env: PointNavEnv, oracle: Any, index: int, seed: int, keep: np.random.Generator, fraction: float,
+                stats: StreamStats) -> Iterator[tuple[dict, dict, int, dict, int]]:
+    """The kept non-STOP steps ``(obs before, obs after, action, info, t)`` of episode ``index`` driven by
+    ``oracle`` from ``reset(seed=seed)``, each non-STOP step kept when ``keep.random() < fraction`` (drawn before
+    the step); only the frames of kept steps are rendered (module docstring). Counts the episode and its non-STOP
+    steps in ``stats``."""
+    env.reset(seed=seed, options={"episode_index": index}, observe=False)
     oracle.reset()
     stats.episodes += 1
     done, t = False, 0
+    frame = None  # the current state's observation, if rendered
     while not done:
-        action = oracle.act(obs)
-        after, _, terminated, truncated, info = env.step(action)
+        action = oracle.act(None)  # ground truth only: the oracle reads the env's pose, not observations
+        kept = action != STOP and keep.random() < fraction
+        if kept and frame is None:
+            frame = env.observation()
+        after, _, terminated, truncated, info = env.step(action, observe=kept)
         done = terminated or truncated
         if action != STOP:
             stats.steps += 1
-            yield obs, after, action, info, t
-        obs = after
+        if kept:
+            yield frame, after, action, info, t
+        frame = after
         t += 1
 
 
