@@ -52,13 +52,15 @@ def _legend(fig: plt.Figure) -> list[str]:
 def test_map_frames_draw_true_estimate_and_goal_at_their_cells():
     grid = _grid()
     true_xz = np.array([[-0.95, 2.05], [0.0, 2.5], [1.0, 3.0]])
-    est = np.array([[-0.95, 2.05], [0.5, 2.5]])
+    est = np.array([[-0.95, 2.05], [0.0, 2.5], [0.5, 2.5]])
     frames = map_frames(grid, true_xz, 40, estimated_xz=est, goal_xz=np.array([2.5, 3.5]))
     assert len(frames) == 3 and frames[0].shape == (40, 80, 3) and frames[0].dtype == np.uint8
     last = frames[-1]
     # x 0.0 -> column (0.0 + 1.0) / 0.1 * 2 = 20, z 2.5 -> row 10: the true path (blue) stays drawn.
-    assert tuple(last[10, 20]) == GIF_TRUE_RGB
+    # Where the estimate agrees (t = 1) its 1 px dot sits inside the true path's 3 px square: both visible.
+    assert tuple(last[10, 20]) == GIF_ESTIMATE_RGB and tuple(last[10, 21]) == GIF_TRUE_RGB
     assert tuple(last[10, 30]) == GIF_ESTIMATE_RGB  # the estimate at x 0.5
+    assert tuple(last[10, 31]) != GIF_ESTIMATE_RGB  # a 1 px dot
     assert tuple(last[30, 70]) == (220, 30, 30)  # goal at (2.5, 3.5)
     assert tuple(last[20, 40]) == (0, 0, 0)  # current position marker at (1.0, 3.0)
     assert tuple(frames[0][20, 40]) != (0, 0, 0)  # not yet there at t = 0

@@ -296,9 +296,9 @@ def success_vs_distance_figure(episodes: list[dict], bins: int = 6, *, agent_nam
 
 def map_frames(grid: NavGrid, true_xz: np.ndarray, height: int, *, estimated_xz: np.ndarray | None = None,
                goal_xz: np.ndarray | None = None) -> list[np.ndarray]:
-    """Per step t, a (height, W, 3) uint8 top-down map with the start (dark blue), the true path (blue) and the
-    estimated path (orange) up to t and the goal (red): the map panel of ``write_episode_gif``. Paths are (T, 2)
-    world x-z arrays."""
+    """Per step t, a (height, W, 3) uint8 top-down map with the start (dark blue), the true path (blue, 3 px
+    squares) and the estimated path (orange, 1 px dots drawn on top, so that both stay visible where they agree)
+    up to t and the goal (red): the map panel of ``write_episode_gif``. Paths are (T, 2) world x-z arrays."""
     from PIL import Image
 
     base = grid_image(grid)
@@ -323,7 +323,7 @@ def map_frames(grid: NavGrid, true_xz: np.ndarray, height: int, *, estimated_xz:
     for t in range(len(true_xz)):
         dot(canvas, true_xz[t], GIF_TRUE_RGB)
         if estimated_xz is not None and t < len(estimated_xz):
-            dot(canvas, estimated_xz[t], GIF_ESTIMATE_RGB)
+            dot(canvas, estimated_xz[t], GIF_ESTIMATE_RGB, 0)
         frame = canvas.copy()
         dot(frame, true_xz[t], (0, 0, 0), 2)
         frames.append(frame)
