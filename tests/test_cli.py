@@ -524,3 +524,14 @@ def test_start_rotations_a_non_unit_one_is_one_warning_line_a_tilted_one_an_erro
     assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(tilted),
                  "--json", str(out)]) == 2
     assert "yaw-only" in assert_one_error_line(capsys, str(tilted), "'tilt-1'", "start_rotation")
+
+
+@pytest.mark.parametrize("sid, words", [
+    ("procedural/offfice/1", ["unknown house family 'offfice'", "apartment, office"]),
+    ("procedural/office/x", ["seed 'x' is not a non-negative integer"]),
+    ("procedural/office", ["procedural/<family>/<seed>", "apartment, office"]),
+])
+def test_a_mistyped_procedural_scene_id_says_what_is_wrong(tmp_path, capsys, sid, words):
+    assert main(["scenes", "show", sid, "--preset", "tiny", "--out", str(tmp_path / "s.png")]) == 2
+    assert_one_error_line(capsys, sid, "not a scene file, nor a procedural house", *words)
+    assert not (tmp_path / "s.png").exists()

@@ -18,7 +18,14 @@ from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.mesh_io import MeshError, load_mesh
 from mapless.scenes.navgrid import NavGrid, NavGridError, build_navgrid
-from mapless.scenes.procedural import FAMILIES, House, generate_house, parse_scene_id, scene_id
+from mapless.scenes.procedural import (
+    FAMILIES,
+    House,
+    generate_house,
+    parse_scene_id,
+    scene_id,
+    scene_id_problem,
+)
 
 
 class SceneError(MaplessError):
@@ -63,6 +70,9 @@ def existing_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
     """``resolve_mesh_path``, or SceneError naming the path (and ``scenes_dir``) when no such file exists."""
     path = resolve_mesh_path(sid, scenes_dir)
     if not path.is_file():
+        problem = scene_id_problem(sid)
+        if problem is not None:
+            raise SceneError(f"{sid}: not a scene file, nor a procedural house: {problem}")
         looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
         raise SceneError(f"{path}: no such scene file{looked}")
     return path

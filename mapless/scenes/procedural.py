@@ -98,6 +98,20 @@ def parse_scene_id(sid: str) -> tuple[str, int] | None:
     return parts[1], int(parts[2])
 
 
+def scene_id_problem(sid: str) -> str | None:
+    """What is wrong with ``sid`` as a procedural scene id, for an id that starts with ``procedural/`` but does
+    not parse (a family typo, a missing or non-integer seed); None for anything else."""
+    parts = sid.split("/")
+    if parts[0] != "procedural" or parse_scene_id(sid) is not None:
+        return None
+    families = ", ".join(FAMILIES)
+    if len(parts) != 3:
+        return f"a procedural scene id is procedural/<family>/<seed> (family one of {families})"
+    if parts[1] not in FAMILIES:
+        return f"unknown house family {parts[1]!r}; expected one of {families}"
+    return f"the seed {parts[2]!r} is not a non-negative integer"
+
+
 # Materials: texture kinds per surface role and family; tints keep the textures' own colours mostly.
 _PALETTES = {
     "apartment": {
