@@ -12,6 +12,7 @@ import argparse
 import json
 import signal
 import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -112,6 +113,8 @@ EPISODES = [
     arg("--episodes", type=positive_int, default=None, help="number of episodes (default: 200, or all of the file)"),
     arg("--episodes-file", default=None, help="Habitat PointNav .json.gz instead of a procedural split"),
     arg("--scenes-dir", default=None, help="root that mesh scene ids in the episodes file are relative to"),
+    arg("--allow-outside-scenes-dir", action="store_true",
+        help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
     arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
 ]
 MESH = [arg("--floor-y", type=float, default=None, help="floor height for meshes (default: the largest floor)"),
@@ -150,8 +153,9 @@ def _episodes(args: argparse.Namespace, config: Config) -> tuple[list, str, str 
     from mapless.task.episodes import generate_split_episodes, load_episodes
 
     if args.episodes_file:
-        episodes = load_episodes(args.episodes_file)
-        return episodes[: args.episodes] if args.episodes else episodes, str(args.episodes_file), None
+        episodes = load_episodes(args.episodes_file, limit=args.episodes,
+                                 allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
+        return episodes, str(args.episodes_file), None
     count = args.episodes if args.episodes is not None else 200
     episodes = generate_split_episodes(args.split, count, config, family=args.family, seed=args.episode_seed)
     return episodes, f"procedural {args.family} {args.split}", args.family
@@ -276,15 +280,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_policy_train(args: argparse.Namespace) -> int:
-    from mapless.policy.train import train_policy
+    from mapless.policy.train import check_policy_run, train_policy
     from mapless.task.episodes import generate_split_episodes, load_episodes, save_episodes
 
     config = _config(args)
     if args.steps is not None:  # the budget of the stage being trained
         config = replace(config, policy_train=replace(config.policy_train, **{f"{args.stage}_steps": args.steps}))
+    check_policy_run(config, args.stage, args.out, resume=not args.restart, init=args.init)
     path = Path(args.episodes_file) if args.episodes_file else None
     if path is not None and path.exists():
-        episodes = load_episodes(path)
+        episodes = load_episodes(path, allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
     else:
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
@@ -331,7 +336,8 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
                                     config=get_preset(args.preset), families=args.families,
                                     redwood_table=args.redwood_table,
                                     drift_episodes=args.drift_episodes, drift_max_steps=args.drift_max_steps,
-                                    seed=args.seed, figures_dir=_figures_next_to(args.json, args.figures))
+                                    seed=args.seed, figures_dir=_figures_next_to(args.json, args.figures),
+                                    progress=True)
     if args.json and args.json != "-":
         _write_keeping(result, args.json)
     _print_json(result)
@@ -394,13 +400,17 @@ def cmd_scenes_generate(args: argparse.Namespace) -> int:
 def cmd_episodes_generate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mapless.scenes.catalog import load_scene
+    from mapless.scenes.catalog import load_scene, outside_scenes_dir
     from mapless.task.episodes import generate_scene_episodes, generate_split_episodes, save_episodes
 
     config = _config(args)
     _check_output(args.out)
     if args.scene:
-        scene = load_scene(args.scene, config, floor_y=args.floor_y, z_up=args.z_up)
+        scene = load_scene(args.scene, config, scenes_dir=args.scenes_dir, floor_y=args.floor_y, z_up=args.z_up)
+        why = outside_scenes_dir(args.scene)
+        if why is not None:
+            print(f"mapless episodes generate: the scene id {args.scene!r} {why}; reading these episodes needs "
+                  "--allow-outside-scenes-dir (or give --scenes-dir and --scene relative to it)", file=sys.stderr)
         episodes = generate_scene_episodes(scene, args.count, config.episodes, config.navgrid.island_radius_min_m,
                                            np.random.default_rng(args.episode_seed))
     else:
@@ -460,7 +470,7 @@ def cmd_policy_curves(args: argparse.Namespace) -> int:
     from mapless.eval.curves import plot_learning_curves
 
     _check_output(args.out)
-    summary = plot_learning_curves(args.logs, args.out)
+    summary = plot_learning_curves(args.logs, args.out, start_steps=args.start_steps, until=args.until)
     print(f"mapless policy curves: {len(args.logs)} training logs -> {args.out}", file=sys.stderr)
     _print_json(summary)
     return 0
@@ -481,8 +491,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     from mapless.eval.report import write_report
 
     summary = write_report(args.results, args.out)
-    print(f"mapless report: {len(args.results)} result files -> {args.out}/report.md, table1/table2 .md + .png",
-          file=sys.stderr)
+    skipped = f" ({len(summary['skipped'])} left out: see report.md's notes)" if summary["skipped"] else ""
+    print(f"mapless report: {len(args.results)} result files{skipped} -> {args.out}/report.md, table1/table2 .md + "
+          ".png", file=sys.stderr)
     if args.json:
         _print_json(summary)
     return 0
@@ -525,6 +536,8 @@ COMMANDS = [
         arg("--episodes-file", default=None,
             help="training episodes .json.gz (read if it exists, else generated and written there)"),
         arg("--scenes-dir", default=None, help="root of mesh scene ids in the episodes file"),
+        arg("--allow-outside-scenes-dir", action="store_true",
+            help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
         arg("--max-updates", type=positive_int, default=None, help="stop (checkpointed) after this many updates"),
         config_arg("--checkpoint-every", "policy_train.checkpoint_every", "updates between checkpoints",
                    type=positive_int),
@@ -541,10 +554,17 @@ COMMANDS = [
         config_arg("--lr", "policy_train.lr", "PPO Adam learning rate (default: habitat's 2.5e-4)",
                    type=positive_float),
         config_arg("--seed", "policy_train.seed", "training seed (default: the preset's)", type=non_negative_int),
+        config_arg("--goal-noise-fraction", "policy_train.goal_noise_fraction",
+                   "share of episodes whose goal is tracked with a noisy egomotion (robustness to odometry error; "
+                   "default 0: true egomotion, the paper's policy)", type=unit_float),
     ], cmd_policy_train),
     Command(("policy", "curves"), "learning curves (Success, SPL, collisions vs env steps) from training logs", [
         arg("logs", nargs="+", help="log.jsonl files of 'mapless policy train', stages in order"),
         arg("--out", default="outputs/policy/learning_curves.png", help="output PNG"),
+        arg("--start-steps", type=non_negative_int, default=0,
+            help="env steps the first log's --init policy had already trained (x axis offset)"),
+        arg("--until", type=positive_int, default=None,
+            help="end the last log at this many of its env steps (where a shipped checkpoint was taken)"),
     ], cmd_policy_curves),
     Command(("policy", "export"), "write a weights-only copy of a policy checkpoint (to ship)", EXPORT,
             cmd_policy_export),
@@ -558,7 +578,9 @@ COMMANDS = [
     ], cmd_scenes_generate),
     Command(("episodes", "generate"), "write Habitat-format episodes for a split or a mesh scene", [
         PRESET, SPLIT, FAMILY, *MESH,
-        arg("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split"),
+        arg("--scene", default=None, help="a mesh file (or scene id) instead of a procedural split; written as "
+            "the episodes' scene_id, so give it relative to --scenes-dir as Habitat's are"),
+        arg("--scenes-dir", default=None, help="root that --scene is relative to"),
         arg("--count", type=positive_int, default=100, help="episodes (default: 100)"),
         arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
         arg("--out", required=True, help="output .json.gz"),
@@ -571,6 +593,8 @@ COMMANDS = [
         config_arg("--families", "vo_data.families", "house families, comma-separated (default: apartment)",
                    type=family_list),
         REDWOOD_TABLE,
+        config_arg("--compression", "vo_data.compression", "gzip shard members losslessly: depth (default, 108 KB "
+                   "a cpu pair), all (RGB too, 101 KB), none (148 KB)", choices=("none", "depth", "all")),
         arg("--seed", type=non_negative_int, default=0, help="collection seed (default: 0)"),
     ], cmd_vo_collect),
     Command(("vo", "train"), "train the VO model on collected pairs (resumes from OUT/last.pt)", [
@@ -682,11 +706,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(show: Callable[..., None]) -> Callable[..., None]:
+    """``warnings.showwarning`` printing mapless's own warnings (which name their file and episode) as one line
+    ``mapless: warning: ...``; other packages' warnings go to ``show`` as before."""
+    package = str(Path(__file__).resolve().parent)
+
+    def showwarning(message, category, filename, lineno, file=None, line=None) -> None:
+        if str(Path(filename).resolve()).startswith(package):
+            print(f"mapless: warning: {message}", file=sys.stderr)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    return showwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit_:
         return int(exit_.code or 0)
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warnings(warnings.showwarning)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return args.run(args)
     except MaplessError as err:

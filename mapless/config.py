@@ -342,7 +342,7 @@ class VODataConfig:
     """Probability for val (and test) trajectories (paper: 75 %)."""
     pairs_per_shard: int = 250
     """Pairs per shard file (the paper preset's 250 keep its 640x360 shards near 1 GB; the cpu preset writes 1000,
-    148 MB at 160x90: ``mapless.vo.shards.bytes_per_pair``)."""
+    109 MB at 160x90 with depth compression, 148 MB without: ``mapless.vo.shards.bytes_per_pair``)."""
     oracle: str = "planner"
     """Trajectory oracle: 'planner' (HeuristicPlanner, the paper's) or 'follower' (ShortestPathFollower)."""
     families: tuple[str, ...] = ("apartment",)
@@ -356,6 +356,10 @@ class VODataConfig:
     depth_encoding: str = "uint16"
     """Stored depth: 'uint16' = round(65535 d / d_max), d_max = 1 for normalized depth (else max_depth_m), maximum
     error d_max / 131070 (7.6e-6 of the range: 0.076 mm of the 9.9 m normalized range); 'float32' is exact."""
+    compression: str = "depth"
+    """Lossless gzip of shard members (``mapless.vo.shards``): 'depth' (the depth frames: 109 KB instead of 148 KB
+    per cpu pair, decoded at ~0.2 ms a frame), 'all' (RGB too, which the camera noise leaves at ~92 % of its size),
+    'none' (plain .npy, the format before). Storage only: datasets that differ only here hold the same pairs."""
 
     def __post_init__(self) -> None:
         for name in ("fraction_train", "fraction_val"):
@@ -369,6 +373,8 @@ class VODataConfig:
             raise ValueError(f"VO data families {self.families!r} must be a non-empty subset of apartment, office")
         if self.depth_encoding not in ("uint16", "float32"):
             raise ValueError(f"unknown VO data depth_encoding {self.depth_encoding!r}; expected 'uint16' or 'float32'")
+        if self.compression not in ("none", "depth", "all"):
+            raise ValueError(f"unknown VO data compression {self.compression!r}; expected 'none', 'depth' or 'all'")
 
     def fraction(self, split: str) -> float:
         """Keep probability of a step of ``split``'s trajectories."""
@@ -511,12 +517,30 @@ class PolicyTrainConfig:
     torch_threads: int = 0
     """Intra-op threads of the trainer process (0 keeps torch's default). On a small CPU whose cores also run the
     env workers, 1 avoids oversubscription (measured 5x faster PPO updates on 2 busy cores)."""
+    goal_noise_fraction: float = 0.0
+    """Fraction of training episodes whose tracked goal is moved by a noisy egomotion (each motion step's true
+    egomotion plus Gaussian noise of ``goal_noise_sd``), so the policy learns to live with odometry error; 0 trains
+    on true egomotion only (the paper's policy). The env, the reward and the metrics stay exact."""
+    goal_noise_sd: tuple[float, float, float] = (0.012, 0.012, 0.0015)
+    """Per-step standard deviations of the added noise: lateral x (m), forward z (m), yaw (rad). The default is
+    matched to the fused odometry: about twice its per-step error on val pairs (``mapless vo eval --odometry fused``:
+    0.4-1.0 cm, 0.03-0.05 crad mean absolute, plus rare outliers), which gives its ~0.12 m mean localization error
+    at the end of a test episode (~70 steps). The paper-style learned VO errs ~3x more in translation and ~30x in
+    yaw (3-4 cm, 1-2 crad): (0.03, 0.03, 0.02) imitates it."""
+    update_threads: int = 0
+    """Intra-op threads of the gradient step (the env workers are idle then); 0 keeps ``torch_threads``. The rollout
+    goes back to ``torch_threads``. Thread counts change float summation order, not the maths."""
     seed: int = 0
     """Base seed: model init, environment seeds (+ rank) and action sampling."""
 
     def __post_init__(self) -> None:
-        if self.torch_threads < 0:
-            raise ValueError(f"policy torch_threads={self.torch_threads} must be >= 0")
+        if not 0.0 <= self.goal_noise_fraction <= 1.0:
+            raise ValueError(f"policy goal_noise_fraction={self.goal_noise_fraction} must be in [0, 1]")
+        if len(self.goal_noise_sd) != 3 or min(self.goal_noise_sd) < 0:
+            raise ValueError(f"policy goal_noise_sd={self.goal_noise_sd} must be 3 values >= 0 (x m, z m, yaw rad)")
+        if self.torch_threads < 0 or self.update_threads < 0:
+            raise ValueError(f"policy torch_threads={self.torch_threads} and update_threads={self.update_threads} "
+                             "must be >= 0")
         if min(self.num_envs, self.envs_per_worker, self.rollout_steps, self.ppo_epochs, self.num_mini_batches,
                self.il_epochs, self.il_buffer_rollouts, self.checkpoint_every, self.log_every,
                self.train_episodes) < 1:

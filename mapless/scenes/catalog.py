@@ -7,6 +7,7 @@ given.
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -17,7 +18,14 @@ from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.mesh_io import MeshError, load_mesh
 from mapless.scenes.navgrid import NavGrid, NavGridError, build_navgrid
-from mapless.scenes.procedural import FAMILIES, House, generate_house, parse_scene_id, scene_id
+from mapless.scenes.procedural import (
+    FAMILIES,
+    House,
+    generate_house,
+    parse_scene_id,
+    scene_id,
+    scene_id_problem,
+)
 
 
 class SceneError(MaplessError):
@@ -34,6 +42,20 @@ class Scene:
     house: House | None = None
 
 
+def outside_scenes_dir(sid: str) -> str | None:
+    """Why the mesh scene id ``sid`` would be read from outside the scenes folder (Habitat's ids are relative
+    paths inside it): 'is an absolute path', "climbs out with '..'", or None (inside; procedural ids too).
+    A lexical check: links inside the folder that point elsewhere are the user's own layout and stay allowed."""
+    if parse_scene_id(sid) is not None:
+        return None
+    if os.path.isabs(sid):
+        return "is an absolute path"
+    norm = os.path.normpath(sid)
+    if norm == os.pardir or norm.startswith(os.pardir + os.sep):
+        return "climbs out with '..'"
+    return None
+
+
 def resolve_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
     """The file a mesh scene id names: under ``scenes_dir`` if it exists there, else the path as given."""
     path = Path(sid)
@@ -48,6 +70,9 @@ def existing_mesh_path(sid: str, scenes_dir: str | Path | None) -> Path:
     """``resolve_mesh_path``, or SceneError naming the path (and ``scenes_dir``) when no such file exists."""
     path = resolve_mesh_path(sid, scenes_dir)
     if not path.is_file():
+        problem = scene_id_problem(sid)
+        if problem is not None:
+            raise SceneError(f"{sid}: not a scene file, nor a procedural house: {problem}")
         looked = f" (nor under --scenes-dir {scenes_dir})" if scenes_dir is not None else ""
         raise SceneError(f"{path}: no such scene file{looked}")
     return path
