@@ -13,6 +13,7 @@ shorter valid chain of the convex hull of the obstacle and {s, g} (the taut stri
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -53,8 +54,8 @@ def _room_parts(x0, z0, x1, z1, t=WALL_T):
     ]
 
 
-def _grid(parts):
-    return build_navgrid(with_textures(parts, NO_TEXTURES), AGENT, CFG)
+def _grid(parts, cfg=CFG):
+    return build_navgrid(with_textures(parts, NO_TEXTURES), AGENT, cfg)
 
 
 def _navigable_centres(grid) -> np.ndarray:
@@ -328,7 +329,7 @@ def test_door_connects_rooms_and_has_eroded_width(door_room):
 
 def test_narrow_door_blocks_the_agent():
     """A 0.30 m doorway is narrower than the 0.36 m body: the two halves are different islands."""
-    o, t = OFF, WALL_T
+    o = OFF
     parts = _room_parts(o, o, 5 + o, 4 + o) + [
         _wall(o, 1.95 + o, 2 + o, 2.05 + o), _wall(2.3 + o, 1.95 + o, 5 + o, 2.05 + o)]
     grid = _grid(parts)
@@ -601,7 +602,7 @@ CLEARANCE_ANGLES_DEG = (0.0, 15.0, 30.0, 37.3, 45.0)
 CLEARANCE_OFFSETS = [(k * H / 20, (7 * k % 20) * H / 20) for k in range(20)]
 
 
-def _rotated_room(angle_deg, shift, side=3.0, t=WALL_T):
+def _rotated_room(angle_deg, shift, side=3.0, t=WALL_T, cfg=CFG):
     """A side x side room (floor up to the walls' inner faces, walls of thickness t outside it) rotated by
     ``angle_deg`` about its centre (2.5, 2.5) and moved by ``shift``; returns (grid, wall frames) where each
     frame is (a point on the wall's inner face, its inward unit normal, the unit direction along it), in x-z."""
@@ -618,7 +619,7 @@ def _rotated_room(angle_deg, shift, side=3.0, t=WALL_T):
         q = rot @ (np.array(p) - centre) + centre + np.asarray(shift)
         nn = rot @ np.array(n)
         frames.append((q, nn, np.array([-nn[1], nn[0]])))
-    return _grid(parts), frames
+    return _grid(parts, cfg), frames
 
 
 def _boundary_distance(grid, q, n):
@@ -635,14 +636,14 @@ def _boundary_distance(grid, q, n):
     return hi
 
 
-def clearance_table():
+def clearance_table(cfg=CFG):
     """{angle: (min, max)} over the 20 offsets, 4 walls and 5 points along each wall of the distance from the
     wall surface to the navigable boundary, metres (also printed in the issue's closing note)."""
     out = {}
     for angle in CLEARANCE_ANGLES_DEG:
         ds = []
         for shift in CLEARANCE_OFFSETS:
-            grid, frames = _rotated_room(angle, shift)
+            grid, frames = _rotated_room(angle, shift, cfg=cfg)
             for q, n, u in frames:
                 for s in np.linspace(-0.9, 0.9, 5):
                     ds.append(_boundary_distance(grid, q + s * u, n))
@@ -656,6 +657,13 @@ def test_clearance_is_exact_at_every_grid_offset_and_wall_angle():
     replaces gave 0.1525-0.200 m)."""
     for angle, (lo, hi) in clearance_table().items():
         assert EROSION_M - 1e-3 <= lo <= hi <= EROSION_M + 1e-3, (angle, lo, hi)
+
+
+def test_clearance_follows_the_configured_value():
+    """``NavGridConfig.clearance_m`` sets the distance exactly: 0.30 m over the same offsets and wall angles."""
+    cfg = dataclasses.replace(CFG, clearance_m=0.30)
+    for angle, (lo, hi) in clearance_table(cfg).items():
+        assert 0.30 - 1e-3 <= lo <= hi <= 0.30 + 1e-3, (angle, lo, hi)
 
 
 @pytest.mark.parametrize("angle", [0.0, 30.0, 45.0])
