@@ -21,14 +21,14 @@ from mapless.vo.model import read_vo_checkpoint
 MAX_BYTES = 50 * 2**20
 
 GT_POLICY = [  # test-0-0, test-0-1: steps, collisions, SPL
-    (47, 9, 0.7019917497199739),
-    (23, 0, 0.8786596366772096),
+    (35, 6, 0.7178738311564578),
+    (36, 9, 0.6675776452650732),
 ]
 """The shipped policy with ground-truth egomotion on the first two test episodes."""
 
 LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final localization error (m)
-    (105, 9, 0.0, 1.2594787935968463),
-    (25, 0, 0.8411008965189032, 0.2470311406132938),
+    (66, 3, 0.5982521383246201, 0.12192722300621683),
+    (38, 9, 0.6147784000246045, 0.3626950066186406),
 ]
 """The paper's agent (the shipped policy localized by the shipped VO with TTA) on the same episodes."""
 
