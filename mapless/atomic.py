@@ -30,11 +30,28 @@ def _umask_mode() -> int:
     return 0o666 & ~umask
 
 
+def _naming(err: OSError, path: Path) -> OSError:
+    """``err`` re-aimed at the destination ``path``: a failure to create or rename the temporary file is the
+    user's output's failure (a folder where the file should go, a read-only folder), so the message names it."""
+    return type(err)(err.errno, err.strerror, str(path)) if err.errno is not None else err
+
+
 def _temporary(path: Path) -> tuple[int, Path]:
     """A unique temporary file next to ``path`` (same suffix), with the permissions of an ordinary new file."""
-    fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.stem}-", suffix=path.suffix, dir=path.parent)
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.stem}-", suffix=path.suffix, dir=path.parent)
+    except OSError as err:
+        raise _naming(err, path) from err
     os.fchmod(fd, _umask_mode())
     return fd, Path(tmp_name)
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    """``os.replace(tmp, path)``, its error naming ``path``."""
+    try:
+        os.replace(tmp, path)
+    except OSError as err:
+        raise _naming(err, path) from err
 
 
 @contextmanager
@@ -51,7 +68,7 @@ def atomic_file(path: str | Path, mode: str = "wb", *, encoding: str | None = No
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -80,7 +97,7 @@ def atomic_save(path: str | Path, save: Callable[[Path], None]) -> None:
         save(tmp)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -9,7 +9,14 @@ import threading
 
 import pytest
 
-from mapless.atomic import TEMP_PREFIX, atomic_file, atomic_save, atomic_write_text, check_writable
+from mapless.atomic import (
+    TEMP_PREFIX,
+    atomic_file,
+    atomic_save,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_writable,
+)
 from mapless.errors import MaplessError
 
 
@@ -75,3 +82,24 @@ def test_written_files_get_the_permissions_of_an_ordinary_new_file(tmp_path):
     atomic_write_text(tmp_path / "result.json", "{}")
     open(tmp_path / "plain.json", "w").close()
     assert (tmp_path / "result.json").stat().st_mode & 0o777 == (tmp_path / "plain.json").stat().st_mode & 0o777
+
+
+def test_a_folder_in_the_way_is_reported_under_the_destinations_name(tmp_path):
+    target = tmp_path / "out.pt"
+    target.mkdir()
+    with pytest.raises(IsADirectoryError) as info:
+        atomic_write_bytes(target, b"x")
+    assert info.value.filename == str(target)
+    assert [p.name for p in tmp_path.iterdir()] == ["out.pt"]  # the temporary is gone
+
+
+def test_a_folder_that_refuses_new_files_is_reported_under_the_destinations_name(tmp_path, monkeypatch):
+    import tempfile
+
+    def refuse(*args, dir=None, **kwargs):  # what mkstemp does in a read-only folder (root ignores chmod here)
+        raise PermissionError(13, "Permission denied", f"{dir}/.mapless-tmp-out-abc.pt")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(PermissionError) as info:
+        atomic_write_bytes(tmp_path / "out.pt", b"x")
+    assert info.value.filename == str(tmp_path / "out.pt")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from mapless.atomic import TEMP_PREFIX
 from mapless.cli import main, shipped_checkpoint
 
 
@@ -67,6 +68,7 @@ def test_an_output_that_cannot_be_written_is_one_error_line_and_exit_2(case, tmp
     line = _one_error_line(capsys)
     assert expected in line, line
     assert str(Path(argv[-1]).parent if "under" in case else argv[-1]).split("/")[-1] in line
+    assert TEMP_PREFIX not in line, line  # the user's path, not the atomic writer's temporary file
 
 
 def test_a_bad_eval_output_fails_before_the_first_episode(tmp_path, capsys):
