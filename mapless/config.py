@@ -670,7 +670,7 @@ CPU = Config(
     policy=PolicyModelConfig(encoder="tiny", base_planes=8, resize_shortest_edge=64, center_crop=None, avg_pool=1,
                              hidden_size=256, rnn_hidden=256),
     policy_train=PolicyTrainConfig(num_envs=6, envs_per_worker=3, rollout_steps=64, num_mini_batches=2,
-                                   il_epochs=1, il_buffer_rollouts=2, torch_threads=1),
+                                   il_epochs=1, il_buffer_rollouts=2, torch_threads=1, update_threads=2),
 )
 """Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size (VO: half-width
 ResNet-18 on the frames at camera size; policy: depth at 113x64, the whole 16:9 frame, a ResNet-tiny and
