@@ -203,15 +203,25 @@ def test_empty_room_erosion_is_twenty_centimetres(offset):
 
 
 # ------------------------------------------------------------------------------------------------ corners, doors
-def _l_pairs(grid, n, seed):
+def _sample_pairs(grid, n, seed, start_box, goal_box, keep=None):
+    """``n`` (start, goal) pairs drawn uniformly from two x-z boxes ((x_lo, x_hi), (z_lo, z_hi), shifted by OFF),
+    each point navigable and the pair passing ``keep`` if given."""
     rng = np.random.default_rng(seed)
+
+    def draw(box):
+        (x_lo, x_hi), (z_lo, z_hi) = box
+        return np.array([rng.uniform(x_lo, x_hi) + OFF, 0.0, rng.uniform(z_lo, z_hi) + OFF])
+
     pairs = []
     while len(pairs) < n:
-        s = np.array([rng.uniform(0.4, 2.6) + OFF, 0.0, rng.uniform(0.3, 0.7) + OFF])
-        g = np.array([rng.uniform(3.3, 3.7) + OFF, 0.0, rng.uniform(1.4, 3.7) + OFF])
-        if grid.is_navigable(s) and grid.is_navigable(g):
+        s, g = draw(start_box), draw(goal_box)
+        if grid.is_navigable(s) and grid.is_navigable(g) and (keep is None or keep(s, g)):
             pairs.append((s, g))
     return pairs
+
+
+def _l_pairs(grid, n, seed):
+    return _sample_pairs(grid, n, seed, ((0.4, 2.6), (0.3, 0.7)), ((3.3, 3.7), (1.4, 3.7)))
 
 
 def _l_reference(s, g):
@@ -220,14 +230,7 @@ def _l_reference(s, g):
 
 
 def _door_pairs(grid, n, seed):
-    rng = np.random.default_rng(seed)
-    pairs = []
-    while len(pairs) < n:
-        s = np.array([rng.uniform(0.5, 1.8) + OFF, 0.0, rng.uniform(0.4, 1.5) + OFF])
-        g = np.array([rng.uniform(0.5, 1.8) + OFF, 0.0, rng.uniform(2.5, 3.6) + OFF])
-        if grid.is_navigable(s) and grid.is_navigable(g):
-            pairs.append((s, g))
-    return pairs
+    return _sample_pairs(grid, n, seed, ((0.5, 1.8), (0.4, 1.5)), ((0.5, 1.8), (2.5, 3.6)))
 
 
 def _door_reference(s, g):
@@ -257,16 +260,13 @@ def _corner_parts():
 
 def _corner_pairs(grid, n, seed):
     """Start below the block, goal right of it, the straight line between them through the block."""
-    rng = np.random.default_rng(seed)
-    pairs = []
-    while len(pairs) < n:
-        s = np.array([rng.uniform(0.4, 2.0) + OFF, 0.0, rng.uniform(1.5, 2.6) + OFF])
-        g = np.array([rng.uniform(3.4, 4.5) + OFF, 0.0, rng.uniform(4.0, 5.6) + OFF])
-        block = _rounded_rect(OFF, 3 + OFF, 3 + OFF, 6 + OFF, EROSION_M)
-        if grid.is_navigable(s) and grid.is_navigable(g) and _taut_path(
-                s[[0, 2]], g[[0, 2]], block, lambda p: p[:, 1].max() < 6.0) > math.hypot(*(s - g)[[0, 2]]) + 0.01:
-            pairs.append((s, g))
-    return pairs
+    block = _rounded_rect(OFF, 3 + OFF, 3 + OFF, 6 + OFF, EROSION_M)
+
+    def blocked(s, g):
+        around = _taut_path(s[[0, 2]], g[[0, 2]], block, lambda p: p[:, 1].max() < 6.0)
+        return around > math.hypot(*(s - g)[[0, 2]]) + 0.01
+
+    return _sample_pairs(grid, n, seed, ((0.4, 2.0), (1.5, 2.6)), ((3.4, 4.5), (4.0, 5.6)), blocked)
 
 
 def _corner_reference(s, g):
@@ -279,14 +279,7 @@ PILLAR = (2.8 + OFF, 2.3 + OFF, 3.2 + OFF, 2.7 + OFF)
 
 def _pillar_pairs(grid, n, seed):
     """Start left of a 0.4 m square pillar, goal right of it, the straight line between them through it."""
-    rng = np.random.default_rng(seed)
-    pairs = []
-    while len(pairs) < n:
-        s = np.array([rng.uniform(0.8, 2.2) + OFF, 0.0, rng.uniform(2.25, 2.75) + OFF])
-        g = np.array([rng.uniform(3.8, 5.2) + OFF, 0.0, rng.uniform(2.25, 2.75) + OFF])
-        if grid.is_navigable(s) and grid.is_navigable(g):
-            pairs.append((s, g))
-    return pairs
+    return _sample_pairs(grid, n, seed, ((0.8, 2.2), (2.25, 2.75)), ((3.8, 5.2), (2.25, 2.75)))
 
 
 def _pillar_reference(s, g):
