@@ -25,6 +25,7 @@ from mapless.scenes.procedural import (
     parse_scene_id,
     scene_id,
     scene_id_problem,
+    unknown_family,
 )
 
 
@@ -117,7 +118,7 @@ def load_scene(
 def split_scene_ids(split: str, count: int, config: Config, family: str = "apartment") -> list[str]:
     """The first ``count`` procedural scene ids of a split (disjoint seed ranges per split)."""
     if family not in FAMILIES:
-        raise ValueError(f"unknown house family {family!r}; expected one of {', '.join(FAMILIES)}")
+        raise ValueError(unknown_family(family))
     start, stop = config.houses.seed_range(split)
     if count > stop - start:
         raise ValueError(f"split {split!r} has only {stop - start} scenes, asked for {count}")

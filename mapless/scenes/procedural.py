@@ -98,17 +98,21 @@ def parse_scene_id(sid: str) -> tuple[str, int] | None:
     return parts[1], int(parts[2])
 
 
+def unknown_family(family: str) -> str:
+    """The message for a house family that is not one of ``FAMILIES``."""
+    return f"unknown house family {family!r}; expected one of {', '.join(FAMILIES)}"
+
+
 def scene_id_problem(sid: str) -> str | None:
     """What is wrong with ``sid`` as a procedural scene id, for an id that starts with ``procedural/`` but does
     not parse (a family typo, a missing or non-integer seed); None for anything else."""
     parts = sid.split("/")
     if parts[0] != "procedural" or parse_scene_id(sid) is not None:
         return None
-    families = ", ".join(FAMILIES)
     if len(parts) != 3:
-        return f"a procedural scene id is procedural/<family>/<seed> (family one of {families})"
+        return f"a procedural scene id is procedural/<family>/<seed> (family one of {', '.join(FAMILIES)})"
     if parts[1] not in FAMILIES:
-        return f"unknown house family {parts[1]!r}; expected one of {families}"
+        return unknown_family(parts[1])
     return f"the seed {parts[2]!r} is not a non-negative integer"
 
 
@@ -156,7 +160,7 @@ class _Materials:
 def generate_house(seed: int, cfg: HouseConfig, family: str = "apartment") -> House:
     """The procedural house of ``family`` for ``seed`` (deterministic)."""
     if family not in FAMILIES:
-        raise ValueError(f"unknown house family {family!r}; expected one of {', '.join(FAMILIES)}")
+        raise ValueError(unknown_family(family))
     rng = np.random.default_rng([seed, FAMILIES.index(family)])
     office = family == "office"
     wall_h = cfg.wall_height_m + (0.4 if office else 0.0)

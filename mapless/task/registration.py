@@ -20,7 +20,7 @@ from pathlib import Path
 
 from mapless.config import PRESETS, SPLITS, Config, get_preset
 from mapless.errors import MaplessError
-from mapless.scenes.procedural import FAMILIES
+from mapless.scenes.procedural import FAMILIES, unknown_family
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import generate_split_episodes, load_episodes
 
@@ -69,7 +69,7 @@ def make_pointnav_env(
         if split not in SPLITS:
             raise MaplessError(f"{ENV_ID}: unknown split {split!r}; expected one of {', '.join(SPLITS)}")
         if family not in FAMILIES:
-            raise MaplessError(f"{ENV_ID}: unknown house family {family!r}; expected one of {', '.join(FAMILIES)}")
+            raise MaplessError(f"{ENV_ID}: {unknown_family(family)}")
         chosen = generate_split_episodes(split, 10 if episodes is None else episodes, config, family=family,
                                          seed=episode_seed)
         source = f"procedural {family} {split}"
