@@ -182,6 +182,15 @@ def _print_json(value: Any) -> None:
     print(json.dumps(json_safe(value)))
 
 
+def _print_run_summary(summary: dict) -> None:
+    """A training run's summary JSON, printed by rank 0 only under torchrun: every rank returns the same summary,
+    and two ranks printing into one pipe can interleave their lines."""
+    from mapless.distributed import rank_and_world
+
+    if rank_and_world()[0] == 0:
+        _print_json(summary)
+
+
 def _signal_exit(command: str, summary: dict) -> int:
     """0, or 128 + the signal number (the shell's convention) when a stop signal ended the run, after saying where
     its checkpoint is and how to resume."""
@@ -299,7 +308,7 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
             save_episodes(episodes, path)
     summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
                            max_updates=args.max_updates, scenes_dir=args.scenes_dir)
-    _print_json(summary)
+    _print_run_summary(summary)
     return _signal_exit("policy train", summary)
 
 
@@ -316,7 +325,7 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
     val_data = PairShardDataset(args.data, "val", config=config, seed=seed, shuffle_buffer=1)
     summary = train(config, train_data, val_data, args.out, epochs=args.epochs, resume=not args.restart,
                     max_steps=args.max_steps, init=args.init)
-    _print_json(summary)
+    _print_run_summary(summary)
     return _signal_exit("vo train", summary)
 
 

@@ -253,7 +253,9 @@ def test_torchrun_restarts_a_killed_worker_from_the_last_checkpoint(tiny_episode
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr[-3000:]
-    summary = json.loads(stdout.strip().splitlines()[-1])
+    summaries = [line for line in stdout.splitlines() if line.startswith("{")]
+    assert len(summaries) == 1, stdout  # rank 0 alone prints it (two ranks' lines could interleave)
+    summary = json.loads(summaries[0])
     assert summary["finished"] and summary["env_steps"] >= 40 * 64
     events = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     resumes = [e for e in events if e["event"] == "resume"]
