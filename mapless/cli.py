@@ -318,10 +318,12 @@ def cmd_vo_train(args: argparse.Namespace) -> int:
 
     config = _config(args)
     seed = config.vo_train.seed
+    if args.online and args.train_pairs is not None:
+        raise MaplessError("vo train: --train-pairs selects shards of --data; it does not apply to --online")
     if args.online:
         train_data = OnlinePairDataset(config, "train", seed, num_pairs=args.online_pairs)
     else:
-        train_data = PairShardDataset(args.data, "train", config=config, seed=seed)
+        train_data = PairShardDataset(args.data, "train", config=config, seed=seed, max_pairs=args.train_pairs)
     val_data = PairShardDataset(args.data, "val", config=config, seed=seed, shuffle_buffer=1)
     summary = train(config, train_data, val_data, args.out, epochs=args.epochs, resume=not args.restart,
                     max_steps=args.max_steps, init=args.init)
@@ -614,6 +616,8 @@ COMMANDS = [
         arg("--max-steps", type=positive_int, default=None, help="stop (checkpointed) after this many steps"),
         arg("--online", action="store_true", help="render fresh training pairs instead of reading shards"),
         arg("--online-pairs", type=positive_int, default=100_000, help="online pairs per epoch"),
+        arg("--train-pairs", type=positive_int, default=None,
+            help="train on the first this many pairs of the train shards (whole shards; default: all)"),
         arg("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)"),
         config_arg("--families", "vo_data.families", "house families of the data, comma-separated",
                    type=family_list),

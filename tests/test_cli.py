@@ -472,6 +472,14 @@ def test_vo_train_lr_override_is_recorded_and_a_bad_lr_is_refused(tmp_path, caps
     assert "--lr: must be a positive number" in assert_one_error_line(capsys, "--lr")
     assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--workers", "-1"]) == 2
     assert "--workers: must be >= 0, got -1" in assert_one_error_line(capsys, "--workers")
+    # --train-pairs takes whole shards of the train split (this one has a single shard of 8 pairs).
+    assert main(["vo", "train", "--preset", "tiny", "--data", str(data), "--out", str(tmp_path / "vo4"),
+                 "--train-pairs", "4", "--max-steps", "1"]) == 2
+    assert "take whole shards (8 pairs)" in assert_one_error_line(capsys, "manifest.json", "first 4 pairs")
+    assert not (tmp_path / "vo4").exists()
+    assert main(["vo", "train", "--preset", "tiny", "--online", "--out", str(tmp_path / "vo4"),
+                 "--train-pairs", "8"]) == 2
+    assert_one_error_line(capsys, "--train-pairs", "--online")
 
 
 def test_vo_eval_on_another_house_family_needs_families(tmp_path, capsys):

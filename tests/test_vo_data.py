@@ -265,6 +265,24 @@ def test_every_pair_once_per_epoch_across_dataloader_workers_and_ranks(dataset):
     assert pair.shape == (4, 8, 64, 64) and batch["egomotion"].dtype == torch.float32
 
 
+def test_max_pairs_keeps_the_first_whole_shards_and_refuses_a_cut_inside_one(dataset):
+    everything = InMemoryPairs(dataset, "train").keys  # shard order: 20 + 20 + 10 pairs
+    first = PairShardDataset(dataset, "train", shuffle_buffer=1, max_pairs=40)
+    assert first.total_pairs == first.num_pairs == 40
+    assert sorted(_keys(first)) == sorted(everything[:40])
+    assert PairShardDataset(dataset, "train", max_pairs=PAIRS).total_pairs == PAIRS
+    halves = [PairShardDataset(dataset, "train", max_pairs=40, rank=r, world_size=2) for r in (0, 1)]
+    assert sorted(_keys(halves[0]) + _keys(halves[1])) == sorted(everything[:40])
+    with pytest.raises(PairDataError, match=r"manifest\.json: the first 30 pairs end inside shard 1; take whole "
+                                            r"shards \(20 or 40 pairs\)"):
+        PairShardDataset(dataset, "train", max_pairs=30)
+    with pytest.raises(PairDataError, match=r"manifest\.json: the first 10 pairs end inside shard 0; take whole "
+                                            r"shards \(20 pairs\)"):
+        PairShardDataset(dataset, "train", max_pairs=10)
+    with pytest.raises(PairDataError, match="cannot take the first 51 pairs of a split of 50"):
+        PairShardDataset(dataset, "train", max_pairs=51)
+
+
 def test_stored_pairs_equal_a_replay_of_the_env(dataset):
     pairs = InMemoryPairs(dataset, "train")
     scale = 1.0 / 131070 + 1e-6  # uint16 depth error bound (plus float32 rounding)

@@ -76,6 +76,26 @@ def shuffle_buffer(items: Iterable[T], size: int, rng: np.random.Generator) -> I
         yield buffer[i]
 
 
+def first_shards(shards: list[dict[str, Any]], max_pairs: int, manifest: Path) -> list[dict[str, Any]]:
+    """The first of ``shards`` (sorted by index) that hold exactly ``max_pairs`` pairs; PairDataError naming
+    ``manifest`` when that is not a whole number of shards or more than the split has."""
+    total = sum(e["pairs"] for e in shards)
+    if max_pairs < 1 or max_pairs > total:
+        raise PairDataError(f"{manifest}: cannot take the first {max_pairs} pairs of a split of {total}")
+    kept, count = [], 0
+    for entry in shards:
+        if count >= max_pairs:
+            break
+        kept.append(entry)
+        count += entry["pairs"]
+    if count != max_pairs:
+        below = count - kept[-1]["pairs"]
+        hint = f"{below} or {count}" if below else str(count)
+        raise PairDataError(f"{manifest}: the first {max_pairs} pairs end inside shard {kept[-1]['index']}; "
+                            f"take whole shards ({hint} pairs)")
+    return kept
+
+
 def _worker() -> tuple[int, int]:
     info = get_worker_info()
     return (0, 1) if info is None else (info.id, info.num_workers)
@@ -84,7 +104,9 @@ def _worker() -> tuple[int, int]:
 class PairShardDataset(IterableDataset):
     """The pairs of ``root/split`` streamed from their shards (module docstring: assignment to ranks and workers,
     verification, samples). ``config`` (optional) must match the manifest's ``DATA_FIELDS``; ``set_epoch`` changes
-    the shard order and the shuffle; ``num_pairs`` is what this rank yields per epoch."""
+    the shard order and the shuffle; ``num_pairs`` is what this rank yields per epoch. ``max_pairs`` keeps only the
+    first shards (by index) holding that many pairs, a whole number of shards: a smaller dataset drawn from the
+    same collection (the data-size rows of Table 1)."""
 
     def __init__(
         self,
@@ -97,12 +119,16 @@ class PairShardDataset(IterableDataset):
         rank: int | None = None,
         world_size: int | None = None,
         verify: str = "sha256",
+        max_pairs: int | None = None,
     ) -> None:
         if verify not in ("sha256", "size"):
             raise ValueError(f"verify={verify!r}; expected 'sha256' or 'size'")
         self.directory, self.manifest = split_manifest(root, split, config)
         self.rank, self.world_size = rank_and_world(rank, world_size)
         shards = sorted(self.manifest["shards"], key=lambda e: e["index"])
+        if max_pairs is not None:
+            shards = first_shards(shards, max_pairs, self.directory / MANIFEST)
+        self.selected_pairs = sum(e["pairs"] for e in shards)
         if len(shards) < self.world_size:
             raise PairDataError(f"{self.directory / MANIFEST}: {len(shards)} shards cannot feed {self.world_size} "
                                 "ranks; collect with smaller pairs_per_shard")
@@ -121,8 +147,8 @@ class PairShardDataset(IterableDataset):
 
     @property
     def total_pairs(self) -> int:
-        """Pairs of the whole split (all ranks)."""
-        return sum(e["pairs"] for e in self.manifest["shards"])
+        """Pairs of the split (all ranks), or of its first ``max_pairs``."""
+        return self.selected_pairs
 
     def set_epoch(self, epoch: int) -> None:
         """Use ``epoch``'s shard order and shuffle from the next iteration on (call before making the iterator)."""

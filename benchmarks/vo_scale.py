@@ -1,0 +1,150 @@
+"""Table 1's data-size and encoder rows at cpu scale: the same step budget and seeds for every row.
+
+Rows (each trained from scratch with every seed, the cpu VO's recipe otherwise: RGB-D, action embedding in both
+FCs, Flip, Adam at a constant lr, early stopping on the ``--data`` val pairs):
+
+* ``r18_40k``: the cpu encoder (ResNet-18, half width) on the first ``--small-pairs`` train pairs (whole shards of
+  the same collection, so the smaller set is a prefix of the larger one: the paper's data-size rows);
+* ``r18_all``: the same on every train pair of ``--data``;
+* ``r50_all``: the paper's deeper encoder (ResNet-50, half width, bottleneck blocks) on every train pair;
+* ``r18w_all``: a wider ResNet-18 (full width, ``base_planes`` 64) on every train pair.
+
+Each run is evaluated at the end of its budget (``last.pt``; also ``best.pt``, the early-stopping choice, when an
+epoch ended inside the budget) on ``--eval-data``'s val pairs, with and without test-time ensembling; give a collection the runs did not validate on (another ``vo collect``
+seed) so that the model selection does not touch the reported numbers. Differences (each per seed and the mean):
+``data`` = r18_40k - r18_all, ``depth`` = r18_all - r50_all, ``width`` = r18_all - r18w_all, on forward-step
+translation MAE (cm) and turn rotation MAE (centi-rad), with TTA; positive = more data / the bigger encoder lowers
+the error (the paper's direction). Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
+last.pt) and a run with an ``eval.json`` is skipped. Prints one JSON object.
+
+    .venv/bin/python benchmarks/vo_scale.py --data outputs/vo_data300k --eval-data outputs/vo_val_fresh \\
+        --out outputs/vo_scale --steps 10000 --seeds 0,1 --rows r18_40k,r18_all,r50_all --bf16
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from mapless.config import get_preset
+from mapless.plain import write_json
+from mapless.vo.datasets import PairShardDataset
+from mapless.vo.metrics import evaluate_vo
+from mapless.vo.model import load_vo_checkpoint, read_vo_checkpoint
+from mapless.vo.train import train
+
+ROWS = {
+    "r18_40k": {"encoder": "resnet18", "base_planes": 32, "small": True},
+    "r18_all": {"encoder": "resnet18", "base_planes": 32, "small": False},
+    "r50_all": {"encoder": "resnet50", "base_planes": 32, "small": False},
+    "r18w_all": {"encoder": "resnet18", "base_planes": 64, "small": False},
+}
+DIFFERENCES = {"data": ("r18_40k", "r18_all"), "depth": ("r18_all", "r50_all"), "width": ("r18_all", "r18w_all")}
+
+
+def _errors(metrics: dict) -> dict[str, float]:
+    turns = [metrics[a] for a in ("left", "right")]
+    turn_rot = sum(t["rotation_crad"] * t["count"] for t in turns) / sum(t["count"] for t in turns)
+    turn_trans = sum(t["translation_cm"] * t["count"] for t in turns) / sum(t["count"] for t in turns)
+    return {"forward_translation_cm": metrics["forward"]["translation_cm"],
+            "forward_rotation_crad": metrics["forward"]["rotation_crad"],
+            "turn_translation_cm": turn_trans, "turn_rotation_crad": turn_rot}
+
+
+def _rows(text: str) -> list[str]:
+    names = [r for r in text.split(",") if r]
+    unknown = [r for r in names if r not in ROWS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown rows {unknown}; expected a comma-separated subset of "
+                                         f"{', '.join(ROWS)}")
+    return names
+
+
+def run(args: argparse.Namespace) -> dict:
+    base = get_preset(args.preset)
+    out = Path(args.out)
+    val = PairShardDataset(args.data, "val", config=base, shuffle_buffer=1)
+    reported = PairShardDataset(args.eval_data or args.data, "val", config=base, shuffle_buffer=1)
+    runs = {}
+    for name in args.rows:
+        row = ROWS[name]
+        for seed in args.seeds:
+            run_dir = out / f"{name}_s{seed}"
+            result_path = run_dir / "eval.json"
+            if result_path.exists():
+                runs[(name, seed)] = json.loads(result_path.read_text())
+                continue
+            config = replace(base, vo=replace(base.vo, encoder=row["encoder"], base_planes=row["base_planes"]),
+                             vo_train=replace(base.vo_train, bf16=args.bf16, lr=args.lr))
+            train_data = PairShardDataset(args.data, "train", config=config, seed=seed,
+                                          max_pairs=args.small_pairs if row["small"] else None)
+            print(f"vo_scale: {name} seed {seed} on {train_data.total_pairs} pairs", file=sys.stderr)
+            start = time.perf_counter()
+            summary = train(config, train_data, val, run_dir, seed=seed, max_steps=args.steps,
+                            progress=not args.quiet)
+            seconds = time.perf_counter() - start
+            result = {"row": name, "seed": seed, "steps": args.steps, "train_pairs": train_data.total_pairs,
+                      "encoder": row["encoder"], "base_planes": row["base_planes"],
+                      "stopped_early": bool(summary.get("stopped_early")), "best_epoch": summary.get("best_epoch"),
+                      "val_history": [{"epoch": h.get("epoch"), "step": h.get("step"), "val_loss": h.get("val", {})
+                                       .get("loss")} for h in summary.get("history", [])],
+                      "train_seconds_this_call": round(seconds, 1), "eval_pairs": reported.total_pairs}
+            for which in ("last", "best"):
+                path = run_dir / f"{which}.pt"
+                if not path.exists():
+                    continue
+                model, _ = load_vo_checkpoint(path)
+                result["parameters"] = sum(p.numel() for p in model.parameters())
+                result[which] = {"step": read_vo_checkpoint(path).get("step"),
+                                 "no_tta": _errors(evaluate_vo(model, reported, tta=False)),
+                                 "tta": _errors(evaluate_vo(model, reported, tta=True))}
+            write_json(result, result_path)
+            runs[(name, seed)] = result
+
+    def difference(worse: str, better: str) -> dict:
+        per_seed = {}
+        for seed in args.seeds:
+            w, b = runs[(worse, seed)]["last"]["tta"], runs[(better, seed)]["last"]["tta"]
+            per_seed[seed] = {k: w[k] - b[k] for k in w}
+        keys = next(iter(per_seed.values())).keys()
+        return {"per_seed": per_seed, "mean": {k: statistics.mean(d[k] for d in per_seed.values()) for k in keys},
+                "holds_every_seed": {k: all(d[k] > 0 for d in per_seed.values()) for k in keys}}
+
+    rows = {}
+    for name in args.rows:
+        results = [runs[(name, s)] for s in args.seeds]
+        rows[name] = {mode: {k: statistics.mean(r["last"][mode][k] for r in results) for k in results[0]["last"][mode]}
+                      for mode in ("no_tta", "tta")}
+    return {
+        "benchmark": "vo_scale", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,
+        "lr": args.lr, "data": str(args.data), "eval_data": str(args.eval_data or args.data),
+        "runs": list(runs.values()), "rows_mean_over_seeds": rows,
+        "differences_tta": {k: difference(*pair) for k, pair in DIFFERENCES.items()
+                            if pair[0] in args.rows and pair[1] in args.rows},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--data", default="outputs/vo_data", help="collected train/ and val/ pairs")
+    parser.add_argument("--eval-data", default=None, help="val pairs the results are measured on (default: --data)")
+    parser.add_argument("--out", default="outputs/vo_scale")
+    parser.add_argument("--rows", type=_rows, default=list(ROWS), help=f"subset of {', '.join(ROWS)}")
+    parser.add_argument("--small-pairs", type=int, default=40_000, help="train pairs of the r18_40k row")
+    parser.add_argument("--steps", type=int, default=10_000, help="optimizer steps per run (the fixed budget)")
+    parser.add_argument("--lr", type=float, default=1e-4, help="Adam lr, constant (the paper's)")
+    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1])
+    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast training forward (every row)")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args()
+    print(json.dumps(run(args), indent=2))
+
+
+if __name__ == "__main__":
+    main()
