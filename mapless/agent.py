@@ -96,7 +96,7 @@ class PolicyAgent:
             self.goals.move(0, motion)
             self._pose_estimate = compose(self._pose_estimate, motion)
             self.estimated_trajectory_xz.append(self._pose_estimate[[0, 2]].copy())
-        cfg = self.config.policy
+        cfg = self.model.config  # the checkpoint's own input size and modalities, whatever the preset's
         rgb = torch.from_numpy(observations["rgb"])[None] if cfg.modalities == "rgbd" else None
         visual = preprocess(torch.from_numpy(observations["depth"])[None], cfg, rgb)
         goal = torch.from_numpy(self.goals.polar())

@@ -3,6 +3,8 @@ episode; observations of the wrong shape are refused."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,19 @@ def test_training_and_the_agent_track_the_same_goal_on_the_same_trajectory(env):
         if terminated or truncated:
             break
     assert steps > 20
+
+
+def test_a_policy_of_another_input_size_or_modality_is_fed_its_own_input(env):
+    """The agent preprocesses observations with the policy's own PolicyModelConfig (from its checkpoint), not the
+    preset's: a smaller-input or RGB-D policy acts in the preset's env, its visual input of its own shape."""
+    for change in ({"resize_shortest_edge": 24}, {"modalities": "rgbd"}):
+        config = replace(TINY, policy=replace(TINY.policy, **change))
+        model = build_policy(config)
+        seen = []
+        model.register_forward_pre_hook(lambda _m, args: seen.append(tuple(args[0].shape)))
+        agent = PolicyAgent(model, TINY, TrueOdometry(env))
+        obs, _ = env.reset(seed=0, options={"episode_index": 0})
+        agent.reset()
+        assert agent.act(obs) in (0, 1, 2, 3)
+        assert seen == [(1, 1, config.policy.in_channels, *model.input_hw)]
+        assert model.input_hw != build_policy(TINY).input_hw or change.get("modalities") == "rgbd"

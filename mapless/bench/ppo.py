@@ -37,11 +37,14 @@ from mapless.task.vector_env import VectorPointNavEnv
 
 
 def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progress: bool = False,
-              overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              overrides: Mapping[str, Any] | None = None,
+              model_overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Env steps/s of the PPO loop and of the bare vector env for ``preset``; see the module docstring.
-    ``overrides``: ``PolicyTrainConfig`` fields to change (e.g. ``{"num_envs": 12, "envs_per_worker": 6}``)."""
+    ``overrides``: ``PolicyTrainConfig`` fields to change (e.g. ``{"num_envs": 12, "envs_per_worker": 6}``);
+    ``model_overrides``: ``PolicyModelConfig`` fields (a smaller network, e.g. ``{"resize_shortest_edge": 32}``)."""
     config = get_preset(preset)
-    config = replace(config, policy_train=replace(config.policy_train, **dict(overrides or {})))
+    config = replace(config, policy_train=replace(config.policy_train, **dict(overrides or {})),
+                     policy=replace(config.policy, **dict(model_overrides or {})))
     tc = config.policy_train
     episodes = generate_split_episodes("train", max(2 * tc.num_envs, 20), config)
     shards = [episodes[i::tc.num_envs] for i in range(tc.num_envs)]
@@ -85,6 +88,7 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
         "ppo_update_s_median": statistics.median(update_s),
         "update_threads": tc.update_threads or tc.torch_threads,
         "overrides": dict(overrides or {}),
+        "model_overrides": dict(model_overrides or {}),
         "ratio": ppo_median / env_median,
         "target_ratio": 0.5,
         "torch_threads": torch.get_num_threads(),
