@@ -328,6 +328,22 @@ def test_reward_is_slack_plus_geodesic_progress_plus_success_bonus(planner_run):
     assert all(info["success"] == 0.0 for info in infos[:-1])
 
 
+def test_a_step_to_an_unresolved_distance_earns_no_progress_and_the_next_step_all_of_it(episodes, monkeypatch):
+    """Where the geometry returns inf for the agent's position, the reward stays finite: no progress for that
+    step, and the next resolved step earns the change since the last resolved one (never inf or NaN)."""
+    env = PointNavEnv(TINY, episodes, sensors=False)
+    env.reset(seed=0, options={"episode_index": 1})
+    true_distance = env.scene.navgrid.distance_at
+    d_start = env.distance_to_goal()
+    monkeypatch.setattr(env.scene.navgrid, "distance_at", lambda field_, point: math.inf)
+    _, unresolved, _, _, info = env.step(MOVE_FORWARD)
+    assert info["distance_to_goal"] == math.inf and unresolved == TINY.task.slack_reward
+    monkeypatch.setattr(env.scene.navgrid, "distance_at", true_distance)
+    _, resolved, _, _, info = env.step(MOVE_FORWARD)
+    assert resolved == pytest.approx(TINY.task.slack_reward + d_start - info["distance_to_goal"], abs=1e-12)
+    env.close()
+
+
 def test_spl_and_soft_spl_from_info_values(planner_run):
     infos, _, _ = planner_run
     d0 = infos[0]["geodesic_distance"]

@@ -120,3 +120,53 @@ def test_goal_field_of_an_unreachable_goal_is_infinite(house):
     field = grid.distance_field(np.array([1e3, 0.0, 1e3]))
     assert np.isinf(field.node_dist).all() and not field.goal_visible.any()
     assert grid.distance_at(field, grid.sample_navigable(np.random.default_rng(5))) == math.inf
+
+
+def _octile_grid_geodesic(nav, a: np.ndarray, b: np.ndarray) -> float:
+    """The naive reference: Dijkstra over the navigable cell centres, 8-connected (a diagonal only between two
+    navigable sides), from a's cell to b's; it overestimates a straight stretch by at most 1 / cos(22.5 deg)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    nv = nav.navigable
+    rows, cols = nv.shape
+    index = -np.ones(nv.shape, int)
+    index[nv] = np.arange(int(nv.sum()))
+    src, dst, weight = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, r1, c0, c1 = max(0, -dr), rows - max(0, dr), max(0, -dc), cols - max(0, dc)
+        ok = nv[r0:r1, c0:c1] & nv[r0 + dr:r1 + dr, c0 + dc:c1 + dc]
+        if dr and dc:
+            ok &= nv[r0 + dr:r1 + dr, c0:c1] & nv[r0:r1, c0 + dc:c1 + dc]
+        rr, cc = np.nonzero(ok)
+        src.append(index[rr + r0, cc + c0])
+        dst.append(index[rr + r0 + dr, cc + c0 + dc])
+        weight.append(np.full(len(rr), nav.cell_m * math.hypot(dr, dc)))
+    n = int(nv.sum())
+    graph = coo_matrix((np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)).tocsr()
+    (ra, ca), (rb, cb) = nav.cell_of(a), nav.cell_of(b)
+    return float(dijkstra(graph, directed=False, indices=index[ra, ca])[index[rb, cb]])
+
+
+def test_a_pocket_behind_a_neck_the_graph_cannot_pass_still_gets_a_finite_geodesic():
+    """A random walk in train house 19 (cpu preset) slid through a neck of free space narrower than the corner
+    polygons' approximation: the nodes it then saw had no graph path to the goal, its distance read inf and the
+    progress reward NaN. The cell fallback (``NavGrid._via_cells``) gives the way out through the cells: finite,
+    and between the octile grid geodesic (the naive reference) and that divided by its worst overestimate, up to
+    half a cell at either end."""
+    from mapless.config import CPU
+
+    nav = load_scene("procedural/apartment/19", CPU).navgrid
+    goal = np.array([3.72940391, 0.0, 0.52929149])
+    point = np.array([5.946207240613063, 0.0, 3.567625839744794])
+    assert nav.is_navigable(point) and nav.island_of(point) == nav.island_of(goal)
+    field_ = nav.distance_field(goal)
+    graph = nav.corner_graph()
+    p = point[[0, 2]]
+    sees = geodesic.segments_clear(np.repeat(p[None], len(graph.nodes), axis=0), graph.nodes, nav.segments,
+                                   nav.clearance_m - 2e-9)
+    assert sees.any() and not np.isfinite(field_.node_dist[sees]).any()  # the pocket: seen nodes lead nowhere
+    d = nav.distance_at(field_, point)
+    reference = _octile_grid_geodesic(nav, point, goal)
+    assert math.isfinite(d) and d >= math.hypot(*(p - goal[[0, 2]]))
+    assert reference / (1 / math.cos(math.pi / 8)) - nav.cell_m <= d <= reference + nav.cell_m

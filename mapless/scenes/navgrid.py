@@ -24,6 +24,7 @@ the corners of the navigable area, Dijkstra per goal (cached), exact straight li
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -370,7 +371,51 @@ class NavGrid:
                 target = field_.goal[[0, 2]] if found[1] == -1 else graph.nodes[found[1]]
                 if self._first_hit(p[0], p[1], float(target[0]), float(target[1])) > 1.0:
                     return found
-        return geodesic.best_first_vertex(graph, field_, p, self.segments, self.clearance_m)
+        found = geodesic.best_first_vertex(graph, field_, p, self.segments, self.clearance_m)
+        return found if math.isfinite(found[0]) else self._via_cells(field_, p, row, col)
+
+    def _via_cells(self, field_: geodesic.GoalField, p: np.ndarray, row: int, col: int,
+                   max_cells: int = 20_000) -> tuple[float, int]:
+        """The fallback for a navigable point that sees no node reaching the goal: a pocket behind a neck of free
+        space narrower than the corner polygons' approximation (a few mm), which the agent's exact motion can pass
+        but the graph cannot. Dijkstra over the navigable cell centres (8-connected, a diagonal only between two
+        navigable sides) from the point's cell (or the navigable centres around it) to the nearest centres with a
+        graph distance (``first_vertex``); the way out of the pocket is then a cell path, an overestimate of at
+        most ~8 % of that short leg. (distance, first vertex of the centre's path), or (inf, -2) when none is
+        found within ``max_cells`` cells."""
+        graph, nav = self.corner_graph(), self.navigable
+        rows, cols = nav.shape
+        h = self.cell_m
+
+        def centre(r: int, c: int) -> np.ndarray:
+            return np.array([self.origin[0] + (c + 0.5) * h, self.origin[1] + (r + 0.5) * h])
+
+        around = [(row, col)] if nav[row, col] else [(row + dr, col + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
+        heap = [(float(np.hypot(*(centre(r, c) - p))), r, c) for r, c in around
+                if 0 <= r < rows and 0 <= c < cols and nav[r, c]]
+        heapq.heapify(heap)
+        done = np.zeros(nav.shape, bool)
+        best, best_vertex, popped = math.inf, -2, 0
+        while heap and popped < max_cells:
+            g, r, c = heapq.heappop(heap)
+            if done[r, c]:
+                continue
+            if g >= best:
+                break
+            done[r, c] = True
+            popped += 1
+            d, v = geodesic.first_vertex(graph, field_, centre(r, c), r * cols + c)
+            if g + d < best:
+                best, best_vertex = g + d, v
+            for dr, dc, step in ((0, 1, h), (0, -1, h), (1, 0, h), (-1, 0, h), (1, 1, h * math.sqrt(2)),
+                                 (1, -1, h * math.sqrt(2)), (-1, 1, h * math.sqrt(2)), (-1, -1, h * math.sqrt(2))):
+                rr, cc = r + dr, c + dc
+                if not (0 <= rr < rows and 0 <= cc < cols) or done[rr, cc] or not nav[rr, cc]:
+                    continue
+                if dr and dc and not (nav[r + dr, c] and nav[r, c + dc]):
+                    continue
+                heapq.heappush(heap, (g + step, rr, cc))
+        return best, best_vertex
 
 
 # ----------------------------------------------------------------------------------------------- building

@@ -203,9 +203,13 @@ class PointNavEnv(gym.Env):
         cfg = self.config.task
         succ = metrics.success(self._stop_called, d, cfg.success_distance_m)
         spl = metrics.spl(succ, self._d0, self._path_length)
-        reward = cfg.slack_reward + (self._prev_distance - d)
+        # Progress is measured between positions whose geodesic distance is defined: a step to a point the
+        # geometry cannot resolve (inf) earns none and the next resolved step the whole change, never a NaN.
+        progress = self._prev_distance - d if math.isfinite(d) and math.isfinite(self._prev_distance) else 0.0
+        reward = cfg.slack_reward + progress
         reward += cfg.success_reward * (spl if cfg.terminal_reward_measure == "spl" else succ)
-        self._prev_distance = d
+        if math.isfinite(d):
+            self._prev_distance = d
         terminated = self._stop_called
         truncated = not terminated and self._steps >= cfg.max_episode_steps
         self._done = terminated or truncated
