@@ -90,7 +90,7 @@ def test_a_policy_of_another_input_size_or_modality_is_fed_its_own_input(env):
         config = replace(TINY, policy=replace(TINY.policy, **change))
         model = build_policy(config)
         seen = []
-        model.register_forward_pre_hook(lambda _m, args: seen.append(tuple(args[0].shape)))
+        model.register_forward_pre_hook(lambda _m, args, seen=seen: seen.append(tuple(args[0].shape)))
         agent = PolicyAgent(model, TINY, TrueOdometry(env))
         obs, _ = env.reset(seed=0, options={"episode_index": 0})
         agent.reset()
