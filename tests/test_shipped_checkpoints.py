@@ -3,7 +3,8 @@ small enough for git, of the cpu preset, and navigating exactly as they did when
 
 The recorded numbers are those of the shipped pair's 200-episode `test` evaluation (`mapless eval --agent
 gt-policy` / `--agent vo --tta`, README "Results"): a change to the simulator, the goal tracking, the networks or
-the checkpoints that alters what the agents do makes these fail."""
+the checkpoints that alters what the agents do makes these fail. ``scripts/golden_values.py`` prints the values
+for a new pair to ship."""
 
 from __future__ import annotations
 
