@@ -39,10 +39,29 @@ VARIANTS = {
 }
 
 
-def _errors(metrics: dict) -> dict[str, float]:
+def pooled_turns(metrics: dict, key: str) -> float:
+    """``key`` ('translation_cm' or 'rotation_crad') over the left and right turns of ``evaluate_vo``'s metrics,
+    weighted by their pair counts."""
     turns = [metrics[a] for a in ("left", "right")]
-    turn_rot = sum(t["rotation_crad"] * t["count"] for t in turns) / sum(t["count"] for t in turns)
-    return {"forward_translation_cm": metrics["forward"]["translation_cm"], "turn_rotation_crad": turn_rot}
+    return sum(t[key] * t["count"] for t in turns) / sum(t["count"] for t in turns)
+
+
+def seed_differences(worse: dict[int, dict[str, float]], better: dict[int, dict[str, float]]) -> dict:
+    """Per seed ``worse - better`` of each error, their mean, and whether each is positive on every seed."""
+    per_seed = {seed: {k: worse[seed][k] - better[seed][k] for k in worse[seed]} for seed in worse}
+    keys = next(iter(per_seed.values())).keys()
+    return {"per_seed": per_seed, "mean": {k: statistics.mean(d[k] for d in per_seed.values()) for k in keys},
+            "holds_every_seed": {k: all(d[k] > 0 for d in per_seed.values()) for k in keys}}
+
+
+def seed_list(text: str) -> list[int]:
+    """``--seeds 0,1`` as a list of ints."""
+    return [int(x) for x in text.split(",")]
+
+
+def _errors(metrics: dict) -> dict[str, float]:
+    return {"forward_translation_cm": metrics["forward"]["translation_cm"],
+            "turn_rotation_crad": pooled_turns(metrics, "rotation_crad")}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -70,14 +89,8 @@ def run(args: argparse.Namespace) -> dict:
             runs[(name, seed)] = result
 
     def direction(worse: tuple[str, str], better: tuple[str, str]) -> dict:
-        per_seed = {}
-        for seed in args.seeds:
-            w, b = runs[(worse[0], seed)][worse[1]], runs[(better[0], seed)][better[1]]
-            per_seed[seed] = {k: w[k] - b[k] for k in w}
-        keys = next(iter(per_seed.values())).keys()
-        mean = {k: statistics.mean(d[k] for d in per_seed.values()) for k in keys}
-        return {"per_seed": per_seed, "mean": mean,
-                "holds_every_seed": {k: all(d[k] > 0 for d in per_seed.values()) for k in keys}}
+        return seed_differences({seed: runs[(worse[0], seed)][worse[1]] for seed in args.seeds},
+                                {seed: runs[(better[0], seed)][better[1]] for seed in args.seeds})
 
     return {
         "benchmark": "vo_ablation", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,
@@ -96,7 +109,7 @@ def main() -> None:
     parser.add_argument("--data", default="outputs/vo_data", help="collected train/ and val/ pairs")
     parser.add_argument("--out", default="outputs/vo_ablation")
     parser.add_argument("--steps", type=int, default=1500, help="optimizer steps per run (the fixed budget)")
-    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1])
+    parser.add_argument("--seeds", type=seed_list, default=[0, 1])
     parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast training forward (every variant)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()

@@ -35,8 +35,9 @@ from mapless.config import get_preset
 from mapless.plain import write_json
 from mapless.vo.datasets import PairShardDataset
 from mapless.vo.metrics import evaluate_vo
-from mapless.vo.model import load_vo_checkpoint, read_vo_checkpoint
+from mapless.vo.model import load_vo_checkpoint
 from mapless.vo.train import train
+from vo_ablation import pooled_turns, seed_differences, seed_list  # this folder's sibling script
 
 ROWS = {
     "r18_40k": {"encoder": "resnet18", "base_planes": 32, "small": True},
@@ -48,12 +49,10 @@ DIFFERENCES = {"data": ("r18_40k", "r18_all"), "depth": ("r18_all", "r50_all"), 
 
 
 def _errors(metrics: dict) -> dict[str, float]:
-    turns = [metrics[a] for a in ("left", "right")]
-    turn_rot = sum(t["rotation_crad"] * t["count"] for t in turns) / sum(t["count"] for t in turns)
-    turn_trans = sum(t["translation_cm"] * t["count"] for t in turns) / sum(t["count"] for t in turns)
     return {"forward_translation_cm": metrics["forward"]["translation_cm"],
             "forward_rotation_crad": metrics["forward"]["rotation_crad"],
-            "turn_translation_cm": turn_trans, "turn_rotation_crad": turn_rot}
+            "turn_translation_cm": pooled_turns(metrics, "translation_cm"),
+            "turn_rotation_crad": pooled_turns(metrics, "rotation_crad")}
 
 
 def _rows(text: str) -> list[str]:
@@ -94,26 +93,23 @@ def run(args: argparse.Namespace) -> dict:
                       "val_history": [{"epoch": h.get("epoch"), "step": h.get("step"), "val_loss": h.get("val", {})
                                        .get("loss")} for h in summary.get("history", [])],
                       "train_seconds_this_call": round(seconds, 1), "eval_pairs": reported.total_pairs}
+            best_steps = [h["step"] for h in summary.get("history", []) if h.get("best")]
+            steps = {"last": summary.get("step"), "best": best_steps[-1] if best_steps else None}
             for which in ("last", "best"):
                 path = run_dir / f"{which}.pt"
                 if not path.exists():
                     continue
                 model, _ = load_vo_checkpoint(path)
                 result["parameters"] = sum(p.numel() for p in model.parameters())
-                result[which] = {"step": read_vo_checkpoint(path).get("step"),
+                result[which] = {"step": steps[which],
                                  "no_tta": _errors(evaluate_vo(model, reported, tta=False)),
                                  "tta": _errors(evaluate_vo(model, reported, tta=True))}
             write_json(result, result_path)
             runs[(name, seed)] = result
 
     def difference(worse: str, better: str) -> dict:
-        per_seed = {}
-        for seed in args.seeds:
-            w, b = runs[(worse, seed)]["last"]["tta"], runs[(better, seed)]["last"]["tta"]
-            per_seed[seed] = {k: w[k] - b[k] for k in w}
-        keys = next(iter(per_seed.values())).keys()
-        return {"per_seed": per_seed, "mean": {k: statistics.mean(d[k] for d in per_seed.values()) for k in keys},
-                "holds_every_seed": {k: all(d[k] > 0 for d in per_seed.values()) for k in keys}}
+        return seed_differences({seed: runs[(worse, seed)]["last"]["tta"] for seed in args.seeds},
+                                {seed: runs[(better, seed)]["last"]["tta"] for seed in args.seeds})
 
     rows = {}
     for name in args.rows:
@@ -139,7 +135,7 @@ def main() -> None:
     parser.add_argument("--small-pairs", type=int, default=40_000, help="train pairs of the r18_40k row")
     parser.add_argument("--steps", type=int, default=10_000, help="optimizer steps per run (the fixed budget)")
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam lr, constant (the paper's)")
-    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1])
+    parser.add_argument("--seeds", type=seed_list, default=[0, 1])
     parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast training forward (every row)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()

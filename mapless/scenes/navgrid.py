@@ -39,6 +39,8 @@ from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.planar import capsule_hit, min_segment_distance, segment_distances
 
 BLOCKED, CLEAR, BOUNDARY = 0, 1, 2
+_NEIGHBOURS = tuple((dr, dc, math.hypot(dr, dc)) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc)
+"""The 8 neighbours of a cell: (row step, column step, length in cells)."""
 TILE_CELLS = 20
 """Side of the tiles that list nearby segments, in cells (1 m at 0.05 m cells)."""
 TOLERANCE_M = 1e-9
@@ -385,10 +387,9 @@ class NavGrid:
         found within ``max_cells`` cells."""
         graph, nav = self.corner_graph(), self.navigable
         rows, cols = nav.shape
-        h = self.cell_m
 
         def centre(r: int, c: int) -> np.ndarray:
-            return np.array([self.origin[0] + (c + 0.5) * h, self.origin[1] + (r + 0.5) * h])
+            return self.cell_center(r, c)[[0, 2]]
 
         around = [(row, col)] if nav[row, col] else [(row + dr, col + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
         heap = [(float(np.hypot(*(centre(r, c) - p))), r, c) for r, c in around
@@ -407,14 +408,13 @@ class NavGrid:
             d, v = geodesic.first_vertex(graph, field_, centre(r, c), r * cols + c)
             if g + d < best:
                 best, best_vertex = g + d, v
-            for dr, dc, step in ((0, 1, h), (0, -1, h), (1, 0, h), (-1, 0, h), (1, 1, h * math.sqrt(2)),
-                                 (1, -1, h * math.sqrt(2)), (-1, 1, h * math.sqrt(2)), (-1, -1, h * math.sqrt(2))):
+            for dr, dc, cells in _NEIGHBOURS:
                 rr, cc = r + dr, c + dc
                 if not (0 <= rr < rows and 0 <= cc < cols) or done[rr, cc] or not nav[rr, cc]:
                     continue
                 if dr and dc and not (nav[r + dr, c] and nav[r, c + dc]):
                     continue
-                heapq.heappush(heap, (g + step, rr, cc))
+                heapq.heappush(heap, (g + cells * self.cell_m, rr, cc))
         return best, best_vertex
 
 
