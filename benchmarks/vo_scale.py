@@ -31,13 +31,18 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from vo_ablation import (  # this folder's sibling script
+    pooled_turns,
+    seed_differences,
+    seed_list,
+)
+
 from mapless.config import get_preset
 from mapless.plain import write_json
 from mapless.vo.datasets import PairShardDataset
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import load_vo_checkpoint
 from mapless.vo.train import train
-from vo_ablation import pooled_turns, seed_differences, seed_list  # this folder's sibling script
 
 ROWS = {
     "r18_40k": {"encoder": "resnet18", "base_planes": 32, "small": True},
