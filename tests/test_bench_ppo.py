@@ -19,3 +19,12 @@ def test_bench_ppo_tiny_reports_both_rates_and_their_ratio():
     assert result["ppo_env_steps_per_s"] == statistics.median(result["ppo_updates"])
     assert abs(result["ratio"] - result["ppo_env_steps_per_s"] / result["vector_env_steps_per_s"]) < 1e-12
     assert result["ppo_collect_s_median"] > 0 and result["ppo_update_s_median"] > 0
+    cpu = result["cpu_ms_per_env_step"]
+    for part in ("worker", "main", "core_use"):
+        assert cpu["vector_env"][part] > 0
+    for part in ("env", "inference", "learn"):
+        assert cpu["ppo"][part] > 0
+    assert cpu["ppo"]["total"] == cpu["ppo"]["env"] + cpu["ppo"]["inference"] + cpu["ppo"]["learn"]
+    assert result["cpu_bound_ratio"] == cpu["vector_env"]["total"] / cpu["ppo"]["total"]
+    # the loop's own work (a forward per step, gradient steps) costs more CPU than sending actions does
+    assert cpu["ppo"]["total"] > cpu["vector_env"]["total"]

@@ -4,6 +4,7 @@ leaves no processes or shared memory behind."""
 from __future__ import annotations
 
 import gc
+import time
 from dataclasses import replace
 from multiprocessing.shared_memory import SharedMemory
 
@@ -89,6 +90,19 @@ def test_matches_in_process_envs_with_autoreset(shards):
     _assert_released(processes, shm_names)
     with pytest.raises(RuntimeError, match="closed"):
         venv.step(np.array([1, 1]))
+
+
+def test_cpu_seconds_count_the_workers_stepping_not_their_idling(shards):
+    with VectorPointNavEnv(CONFIG, shards, seed=SEED, spin_wait_s=0.0) as venv:
+        venv.reset()
+        busy0, total0 = venv.cpu_seconds()
+        for _ in range(20):
+            venv.step(np.array([1, 2]))
+        busy1, total1 = venv.cpu_seconds()
+        time.sleep(0.2)  # idle workers block on their pipes: no busy time, almost no time at all
+        busy2, total2 = venv.cpu_seconds()
+    assert 0 < busy0 <= total0 and busy1 > busy0 and total1 - total0 >= busy1 - busy0
+    assert busy2 == busy1 and total2 - total1 < 0.05
 
 
 def test_worker_error_surfaces_and_cleans_up(shards, tmp_path):

@@ -10,7 +10,9 @@ worker) is timed twice:
   excluded.
 
 Figures are medians of the per-repeat / per-update rates, every value reported, and the ratio ppo / vector_env
-(target >= 0.5). ``bench_ppo`` is the entry point; the CLI prints its JSON.
+(target >= 0.5). CPU time is accounted too (``cpu_ms_per_env_step``: the workers', and this process's while
+collecting and while learning), with ``cpu_bound_ratio``, the ratio that the two runs' CPU per env step allows when
+every core is busy (see ``_cpu_accounting``). ``bench_ppo`` is the entry point; the CLI prints its JSON.
 """
 
 from __future__ import annotations
@@ -51,16 +53,20 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
     steps = tc.rollout_steps * updates
     rng = np.random.default_rng(0)
 
-    env_rates = []
+    env_rates, env_cpu = [], []
     with VectorPointNavEnv(config, shards, envs_per_worker=tc.envs_per_worker, seed=0) as envs:
         envs.reset()
         for _ in range(10):
             envs.step(rng.integers(1, 4, tc.num_envs))
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            n = (steps // repeats or 1) * tc.num_envs
+            t0, cpu0, (busy0, _) = time.perf_counter(), time.process_time(), envs.cpu_seconds()
             for _ in range(steps // repeats or 1):
                 envs.step(rng.integers(1, 4, tc.num_envs))
-            env_rates.append((steps // repeats or 1) * tc.num_envs / (time.perf_counter() - t0))
+            wall, busy = time.perf_counter() - t0, envs.cpu_seconds()[0] - busy0
+            env_rates.append(n / wall)
+            env_cpu.append({"worker_ms": 1e3 * busy / n, "main_ms": 1e3 * (time.process_time() - cpu0) / n,
+                            "core_use": (busy + time.process_time() - cpu0) / (wall * (os.cpu_count() or 1))})
 
     budget = (updates + 1) * tc.rollout_steps * tc.num_envs
     run_config = replace(config, policy_train=replace(tc, ppo_steps=budget, checkpoint_every=updates + 1))
@@ -72,6 +78,7 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
     collect_s = [e["collect_s"] for e in per_update[1:]]
     update_s = [e["update_s"] for e in per_update[1:]]
     env_median, ppo_median = statistics.median(env_rates), statistics.median(ppo_rates)
+    cpu = _cpu_accounting(env_cpu, per_update[1:], tc.rollout_steps * tc.num_envs)
     return {
         "benchmark": "ppo",
         "preset": preset,
@@ -91,8 +98,34 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
         "model_overrides": dict(model_overrides or {}),
         "ratio": ppo_median / env_median,
         "target_ratio": 0.5,
+        "cpu_ms_per_env_step": cpu,
+        "cpu_bound_ratio": cpu["vector_env"]["total"] / cpu["ppo"]["total"],
         "torch_threads": torch.get_num_threads(),
         "cpus": os.cpu_count(),
         "platform": platform.platform(),
         "mapless": __version__,
     }
+
+
+def _cpu_accounting(env_runs: list[dict[str, float]], updates: list[dict[str, Any]],
+                    steps_per_update: int) -> dict[str, dict[str, float]]:
+    """Median CPU milliseconds per env step, by where they go, in the bare vector env and in the PPO loop.
+
+    ``vector_env``: the workers' stepping (``worker``) and this process sending actions / copying observations
+    (``main``); ``ppo``: the workers' stepping (``env``, polling excluded), this process while collecting
+    (``inference``: the policy's forward, preprocessing, goal tracking, bookkeeping) and while learning
+    (``learn``: GAE and the gradient steps). The ratio of the two totals (``cpu_bound_ratio``) is what PPO / vector
+    env would be if both runs kept every core busy: the loop can beat it only by filling cores the bare env leaves
+    idle (``vector_env.core_use`` < 1), so on a saturated machine it bounds the loop whatever the pipelining."""
+    def med(values: list[float]) -> float:
+        return statistics.median(values)
+
+    env = {"worker": med([r["worker_ms"] for r in env_runs]), "main": med([r["main_ms"] for r in env_runs]),
+           "core_use": med([r["core_use"] for r in env_runs])}
+    env["total"] = env["worker"] + env["main"]
+    ms = 1e3 / steps_per_update
+    ppo = {"env": med([u["env_busy_cpu_s"] for u in updates]) * ms,
+           "inference": med([u["collect_cpu_s"] for u in updates]) * ms,
+           "learn": med([u["update_cpu_s"] for u in updates]) * ms}
+    ppo["total"] = ppo["env"] + ppo["inference"] + ppo["learn"]
+    return {"vector_env": env, "ppo": ppo}

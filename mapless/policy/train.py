@@ -480,7 +480,7 @@ def train_policy(
         stop.install()
         signalled = False
         while run.env_steps < budget and (max_updates is None or run.update < max_updates) and not signalled:
-            t0 = time.perf_counter()
+            t0, cpu0, env_cpu0 = time.perf_counter(), time.process_time(), envs.cpu_seconds()
             frac = min(1.0, run.env_steps / budget) if budget else 1.0
             beta = {"bc": 1.0, "ppo": 0.0}.get(
                 stage, tc.dagger_beta_start + (tc.dagger_beta_end - tc.dagger_beta_start) * frac)
@@ -493,7 +493,7 @@ def train_policy(
             rollout, finished = collector.collect(tc.rollout_steps, beta, stop_early=preemption)
             if preemption is not None:
                 preemption.finished()
-            t_collect = time.perf_counter() - t0
+            t_collect, cpu_collect = time.perf_counter() - t0, time.process_time() - cpu0
             advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_value,
                                               tc.gamma, tc.gae_lambda)
             recent.extend(finished)
@@ -509,6 +509,7 @@ def train_policy(
                 last.update(beta=beta, lr=lr, rollout_steps=rollout.steps,
                             env_steps_per_s=steps_all / (time.perf_counter() - t0), collect_s=t_collect,
                             update_s=time.perf_counter() - t0 - t_collect,
+                            **_cpu_stats(cpu0, cpu_collect, env_cpu0, envs.cpu_seconds()),
                             explained_variance=explained_variance(rollout.values.flatten(), returns.flatten()),
                             **_recent_stats(recent))
                 _log_update(run, last, bar)
@@ -529,6 +530,14 @@ def train_policy(
             run.run_log.close()
         if owns_group:
             dist.destroy_process_group()
+
+
+def _cpu_stats(cpu0: float, cpu_collect: float, env_cpu0: tuple[float, float],
+               env_cpu1: tuple[float, float]) -> dict[str, float]:
+    """The update's CPU seconds: this process while collecting (inference, preprocessing, bookkeeping) and while
+    learning (GAE, gradient steps), and the env workers' (busy: serving steps; total: with their polling)."""
+    return {"collect_cpu_s": cpu_collect, "update_cpu_s": time.process_time() - cpu0 - cpu_collect,
+            "env_busy_cpu_s": env_cpu1[0] - env_cpu0[0], "env_cpu_s": env_cpu1[1] - env_cpu0[1]}
 
 
 def _recent_stats(recent: deque[dict[str, Any]]) -> dict[str, float]:

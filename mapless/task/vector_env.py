@@ -190,6 +190,13 @@ class VectorPointNavEnv:
         infos = [r[3] for r in results]
         return self._observations(), rewards, terminated, truncated, infos
 
+    def cpu_seconds(self) -> tuple[float, float]:
+        """CPU seconds the workers have used so far, summed over workers: (busy, total). ``busy`` counts only the
+        time spent serving commands (stepping, rendering, the experts), ``total`` adds the polling between commands
+        (``spin_wait_s``). Differences of two calls give a stretch's cost, whatever its wall time."""
+        answers = self._broadcast([("cpu", None)] * len(self._groups))
+        return float(sum(busy for busy, _ in answers)), float(sum(total for _, total in answers))
+
     def close(self) -> None:
         """Stop the workers and unlink the shared memory (idempotent)."""
         self._needs_reset = True
@@ -372,7 +379,8 @@ def _worker(
     conn: Connection,
 ) -> None:
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
-    buffers, then serve attach / reset / step (one item per hosted env) until 'close' or the parent hangs up.
+    buffers, then serve attach / reset / step (one item per hosted env) and cpu (its own CPU seconds, busy and total)
+    until 'close' or the parent hangs up.
     Every exception is sent back as ("error", (message, traceback))."""
     # Ctrl-C and SIGTERM to the process group are the parent's to handle (a trainer finishes its update, checkpoints
     # and closes us); a parent that dies instead hangs up, and the loop below returns.
@@ -380,6 +388,7 @@ def _worker(
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
     hosted = _build_hosted(env_indices, config, shards, sensors, scenes_dir, expert, conn)
+    busy_s = 0.0  # CPU seconds spent in command handlers (``VectorPointNavEnv.cpu_seconds``)
     try:
         while True:
             try:
@@ -389,6 +398,10 @@ def _worker(
                 return  # the parent is gone
             if command == "close":
                 return
+            if command == "cpu":
+                conn.send(("ok", (busy_s, time.process_time())))
+                continue
+            start = time.process_time()
             try:
                 if hosted is None:
                     raise RuntimeError("the environment failed to build")
@@ -398,6 +411,7 @@ def _worker(
                 conn.send(("ok", handlers[command](data)))
             except Exception as err:  # forwarded to the parent, which raises it
                 conn.send(("error", (f"{type(err).__name__}: {err}", traceback.format_exc())))
+            busy_s += time.process_time() - start
     finally:
         if hosted is not None:
             hosted.close()
