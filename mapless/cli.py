@@ -617,7 +617,8 @@ COMMANDS = [
         arg("--online", action="store_true", help="render fresh training pairs instead of reading shards"),
         arg("--online-pairs", type=positive_int, default=100_000, help="online pairs per epoch"),
         arg("--train-pairs", type=positive_int, default=None,
-            help="train on the first this many pairs of the train shards (whole shards; default: all)"),
+            help="train on the first this many pairs of the train shards (whole shards, also of a collection "
+                 "still unfinished; default: all)"),
         arg("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)"),
         config_arg("--families", "vo_data.families", "house families of the data, comma-separated",
                    type=family_list),

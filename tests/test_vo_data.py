@@ -283,6 +283,22 @@ def test_max_pairs_keeps_the_first_whole_shards_and_refuses_a_cut_inside_one(dat
         PairShardDataset(dataset, "train", max_pairs=51)
 
 
+def test_max_pairs_reads_the_leading_shards_of_an_unfinished_collection(dataset, tmp_path):
+    root = _copy(dataset, tmp_path)
+    manifest = root / "train" / "manifest.json"
+    unfinished = json.loads(manifest.read_text())
+    unfinished["shards"] = [e for e in unfinished["shards"] if e["index"] != 1]  # shards 0 and 2 written, 1 not yet
+    unfinished["complete"] = False
+    manifest.write_text(json.dumps(unfinished))
+    first = PairShardDataset(root, "train", shuffle_buffer=1, max_pairs=20)
+    assert sorted(_keys(first)) == sorted(InMemoryPairs(dataset, "train").keys[:20])
+    with pytest.raises(PairDataError, match=rf"{manifest}: unfinished collection \({PAIRS} pairs asked\); its "
+                                            r"first 40 pairs are not all collected yet \(shards 0-0, 20 pairs"):
+        PairShardDataset(root, "train", max_pairs=40)
+    with pytest.raises(PairDataError, match=f"{manifest}.*unfinished"):
+        PairShardDataset(root, "train")  # all of it: refused until collect has finished
+
+
 def test_stored_pairs_equal_a_replay_of_the_env(dataset):
     pairs = InMemoryPairs(dataset, "train")
     scale = 1.0 / 131070 + 1e-6  # uint16 depth error bound (plus float32 rounding)

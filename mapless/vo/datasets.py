@@ -76,9 +76,24 @@ def shuffle_buffer(items: Iterable[T], size: int, rng: np.random.Generator) -> I
         yield buffer[i]
 
 
-def first_shards(shards: list[dict[str, Any]], max_pairs: int, manifest: Path) -> list[dict[str, Any]]:
+def first_shards(shards: list[dict[str, Any]], max_pairs: int, manifest: Path,
+                 collected_of: int | None = None) -> list[dict[str, Any]]:
     """The first of ``shards`` (sorted by index) that hold exactly ``max_pairs`` pairs; PairDataError naming
-    ``manifest`` when that is not a whole number of shards or more than the split has."""
+    ``manifest`` when that is not a whole number of shards or more than the split has. ``collected_of``: the
+    collection is unfinished (its target is this many pairs) and only its leading run of shards 0, 1, 2, ... counts,
+    so the selection is the same whatever the collection writes later."""
+    if collected_of is not None:
+        leading = []
+        for index, entry in enumerate(shards):
+            if entry["index"] != index:
+                break
+            leading.append(entry)
+        collected = sum(e["pairs"] for e in leading)
+        if max_pairs > collected:
+            raise PairDataError(f"{manifest}: unfinished collection ({collected_of} pairs asked); its first "
+                                f"{max_pairs} pairs are not all collected yet (shards 0-{len(leading) - 1}, "
+                                f"{collected} pairs, are): rerun collect, or take fewer")
+        shards = leading
     total = sum(e["pairs"] for e in shards)
     if max_pairs < 1 or max_pairs > total:
         raise PairDataError(f"{manifest}: cannot take the first {max_pairs} pairs of a split of {total}")
@@ -106,7 +121,8 @@ class PairShardDataset(IterableDataset):
     verification, samples). ``config`` (optional) must match the manifest's ``DATA_FIELDS``; ``set_epoch`` changes
     the shard order and the shuffle; ``num_pairs`` is what this rank yields per epoch. ``max_pairs`` keeps only the
     first shards (by index) holding that many pairs, a whole number of shards: a smaller dataset drawn from the
-    same collection (the data-size rows of Table 1)."""
+    same collection (the data-size rows of Table 1), also from a collection still being written (or stopped) once
+    those shards are all there; without ``max_pairs`` an unfinished collection is refused."""
 
     def __init__(
         self,
@@ -123,11 +139,13 @@ class PairShardDataset(IterableDataset):
     ) -> None:
         if verify not in ("sha256", "size"):
             raise ValueError(f"verify={verify!r}; expected 'sha256' or 'size'")
-        self.directory, self.manifest = split_manifest(root, split, config)
+        self.directory, self.manifest = split_manifest(root, split, config, unfinished=max_pairs is not None)
         self.rank, self.world_size = rank_and_world(rank, world_size)
         shards = sorted(self.manifest["shards"], key=lambda e: e["index"])
         if max_pairs is not None:
-            shards = first_shards(shards, max_pairs, self.directory / MANIFEST)
+            unfinished = sum(e["pairs"] for e in shards) != self.manifest["num_pairs"]
+            shards = first_shards(shards, max_pairs, self.directory / MANIFEST,
+                                  self.manifest["num_pairs"] if unfinished else None)
         self.selected_pairs = sum(e["pairs"] for e in shards)
         if len(shards) < self.world_size:
             raise PairDataError(f"{self.directory / MANIFEST}: {len(shards)} shards cannot feed {self.world_size} "

@@ -479,7 +479,10 @@ def collect(
 
 
 # --------------------------------------------------------------------------------------------------- reading
-def split_manifest(root: str | Path, split: str, config: Config | None) -> tuple[Path, dict[str, Any]]:
+def split_manifest(root: str | Path, split: str, config: Config | None,
+                   unfinished: bool = False) -> tuple[Path, dict[str, Any]]:
+    """The folder and manifest of ``root/split``, checked against ``config``; PairDataError naming the manifest for
+    another split or data config, or (unless ``unfinished``) a collection still short of its pairs."""
     directory = Path(root) / split
     manifest = load_manifest(directory)
     path = directory / MANIFEST
@@ -488,7 +491,7 @@ def split_manifest(root: str | Path, split: str, config: Config | None) -> tuple
     if config is not None:
         check_config(manifest, config, path)
     pairs = sum(e["pairs"] for e in manifest["shards"])
-    if pairs != manifest["num_pairs"]:
+    if pairs != manifest["num_pairs"] and not unfinished:
         raise PairDataError(f"{path}: unfinished collection ({pairs} of {manifest['num_pairs']} pairs); rerun "
                             "collect to finish it")
     return directory, manifest
