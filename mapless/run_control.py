@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -86,6 +87,23 @@ def leave_stop_signals_to_parent(worker_id: int | None = None) -> None:
     A parent that dies instead still takes its workers with it (DataLoader and vector-env workers watch it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def exit_with_parent(poll_s: float = 0.5) -> threading.Thread:
+    """In a worker process whose pool does not watch its parent (a ``ProcessPoolExecutor`` worker works through
+    its job before it next reads the queue): a daemon thread that ends this process (exit status 1) within
+    ``poll_s`` of the parent's death, so a parent stopped by SIGTERM or SIGKILL leaves no orphan computing on.
+    Whatever the worker was writing atomically is left unwritten; a temporary file may stay behind."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    thread.start()
+    return thread
 
 
 class RunLog:

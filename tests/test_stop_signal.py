@@ -99,3 +99,50 @@ def test_sigterm_to_the_process_group_checkpoints_despite_dataloader_workers(tmp
     summary = json.loads(stdout.strip().splitlines()[-1])
     assert summary["signal"] == "SIGTERM" and summary["interrupted"]
     assert read_checkpoint(out / "last.pt")["step"] == summary["step"] >= 1
+
+
+_ORPHAN_SCRIPT = r"""
+import os, time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from mapless.vo.shards import _init_worker
+
+with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+    print(pool.submit(os.getpid).result(), flush=True)
+    pool.submit(time.sleep, 120).result()
+"""
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie waiting to be reaped."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_a_killed_collect_takes_its_workers_with_it():
+    """``vo collect``'s pool workers only read their queue between shards, so a parent killed mid-shard (SIGTERM,
+    SIGKILL) used to leave them computing on as orphans; ``exit_with_parent`` ends them within its poll."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT], stdout=subprocess.PIPE, text=True)
+    worker = None
+    try:
+        worker = int(proc.stdout.readline())
+        assert _running(worker)
+        proc.kill()
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _running(worker), "the worker outlived its killed parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if worker is not None and _running(worker):
+            os.kill(worker, signal.SIGKILL)

@@ -98,6 +98,7 @@ from mapless.atomic import TEMP_PREFIX, atomic_file, atomic_write_text, fsync_di
 from mapless.config import CPU, PAPER, SPLITS, TINY, Config
 from mapless.errors import MaplessError
 from mapless.plain import config_differences, plain
+from mapless.run_control import exit_with_parent
 from mapless.vo.pairs import (
     ACTION_NAMES,
     PairDataError,
@@ -389,6 +390,7 @@ def _check_appendable(directory: Path, manifest: dict[str, Any], config: Config)
 
 def _init_worker() -> None:
     os.environ.setdefault("LP_NUM_THREADS", "0")  # one single-threaded rasterizer per worker process
+    exit_with_parent()  # a collect killed mid-shard takes its workers with it (they would finish and hang)
 
 
 def _run_shards(directory: Path, config: Config, split: str, seed: int, jobs: list[tuple[int, int]],
