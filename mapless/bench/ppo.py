@@ -58,10 +58,11 @@ def bench_ppo(preset: str = "cpu", updates: int = 6, repeats: int = 3, *, progre
         envs.reset()
         for _ in range(10):
             envs.step(rng.integers(1, 4, tc.num_envs))
+        steps_per_repeat = steps // repeats or 1
+        n = steps_per_repeat * tc.num_envs
         for _ in range(repeats):
-            n = (steps // repeats or 1) * tc.num_envs
             t0, cpu0, (busy0, _) = time.perf_counter(), time.process_time(), envs.cpu_seconds()
-            for _ in range(steps // repeats or 1):
+            for _ in range(steps_per_repeat):
                 envs.step(rng.integers(1, 4, tc.num_envs))
             wall, busy = time.perf_counter() - t0, envs.cpu_seconds()[0] - busy0
             env_rates.append(n / wall)
@@ -117,15 +118,11 @@ def _cpu_accounting(env_runs: list[dict[str, float]], updates: list[dict[str, An
     (``learn``: GAE and the gradient steps). The ratio of the two totals (``cpu_bound_ratio``) is what PPO / vector
     env would be if both runs kept every core busy: the loop can beat it only by filling cores the bare env leaves
     idle (``vector_env.core_use`` < 1), so on a saturated machine it bounds the loop whatever the pipelining."""
-    def med(values: list[float]) -> float:
-        return statistics.median(values)
-
-    env = {"worker": med([r["worker_ms"] for r in env_runs]), "main": med([r["main_ms"] for r in env_runs]),
-           "core_use": med([r["core_use"] for r in env_runs])}
+    env = {part: statistics.median(r[key] for r in env_runs)
+           for part, key in (("worker", "worker_ms"), ("main", "main_ms"), ("core_use", "core_use"))}
     env["total"] = env["worker"] + env["main"]
     ms = 1e3 / steps_per_update
-    ppo = {"env": med([u["env_busy_cpu_s"] for u in updates]) * ms,
-           "inference": med([u["collect_cpu_s"] for u in updates]) * ms,
-           "learn": med([u["update_cpu_s"] for u in updates]) * ms}
+    ppo = {part: statistics.median(u[key] for u in updates) * ms
+           for part, key in (("env", "env_busy_cpu_s"), ("inference", "collect_cpu_s"), ("learn", "update_cpu_s"))}
     ppo["total"] = ppo["env"] + ppo["inference"] + ppo["learn"]
     return {"vector_env": env, "ppo": ppo}
