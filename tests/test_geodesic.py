@@ -170,3 +170,64 @@ def test_a_pocket_behind_a_neck_the_graph_cannot_pass_still_gets_a_finite_geodes
     reference = _octile_grid_geodesic(nav, point, goal)
     assert math.isfinite(d) and d >= math.hypot(*(p - goal[[0, 2]]))
     assert reference / (1 / math.cos(math.pi / 8)) - nav.cell_m <= d <= reference + nav.cell_m
+
+
+def _naive_via_cells(nav, field_, p: np.ndarray, row: int, col: int) -> tuple[float, int]:
+    """The naive reference for ``geodesic.pocket_field``: one Dijkstra over the navigable cell centres per query,
+    from the point's cell, each popped centre asking ``first_vertex`` (the fallback before the field existed)."""
+    import heapq
+
+    graph, ok = nav.corner_graph(), nav.navigable
+    rows, cols = ok.shape
+    heap = [(float(np.hypot(*(nav.cell_center(row, col)[[0, 2]] - p))), row, col)]
+    done = np.zeros(ok.shape, bool)
+    best, best_vertex = math.inf, -2
+    while heap:
+        g, r, c = heapq.heappop(heap)
+        if done[r, c]:
+            continue
+        if g >= best:
+            break
+        done[r, c] = True
+        d, v = geodesic.first_vertex(graph, field_, nav.cell_center(r, c)[[0, 2]], r * cols + c)
+        if g + d < best:
+            best, best_vertex = g + d, v
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if (dr or dc) and 0 <= rr < rows and 0 <= cc < cols and ok[rr, cc] and not done[rr, cc] \
+                        and (not (dr and dc) or (ok[r + dr, c] and ok[r, c + dc])):
+                    heapq.heappush(heap, (g + math.hypot(dr, dc) * nav.cell_m, rr, cc))
+    return best, best_vertex
+
+
+def test_the_pocket_field_matches_a_dijkstra_per_query_and_first_vertex_per_cell():
+    """The cell fallback is one multi-source Dijkstra per goal (an agent in a pocket asked a ~20k-cell search at
+    every step: 0.2-0.5 s a step, seen stalling PPO's env workers for minutes). Its answer at sampled navigable
+    points equals the per-query search it replaced, and its vectorised ``first_vertex`` equals the scalar one at
+    every navigable centre (to the ulp: np.hypot against math.hypot), ties included."""
+    from mapless.config import CPU
+
+    nav = load_scene("procedural/apartment/19", CPU).navgrid
+    field_ = nav.distance_field(np.array([3.72940391, 0.0, 0.52929149]))
+    graph, cols = nav.corner_graph(), nav.shape[1]
+    flat = np.flatnonzero(nav.navigable.ravel())
+    r, c = np.divmod(flat, cols)
+    centres = np.stack([nav.origin[0] + (c + 0.5) * nav.cell_m, nav.origin[1] + (r + 0.5) * nav.cell_m], axis=1)
+    d, v = geodesic.cell_first_vertices(graph, field_, flat, centres)
+    scalar = [geodesic.first_vertex(graph, field_, centres[i], int(flat[i])) for i in range(len(flat))]
+    assert np.array_equal(v, [s[1] for s in scalar])
+    np.testing.assert_allclose(d, [s[0] for s in scalar], rtol=1e-14, atol=0)  # np.hypot vs math.hypot: ulps
+    assert not np.isfinite(d).all()  # the pocket's centres are there to test
+
+    rng = np.random.default_rng(0)
+    goal_island = nav.islands.ravel()[flat] == nav.island_of(field_.goal)
+    pocket, flat = flat[~np.isfinite(d) & goal_island], flat[goal_island]
+    picks = np.concatenate([rng.choice(pocket, 12, replace=False), rng.choice(flat, 12, replace=False)])
+    for cell in picks:
+        row, col = divmod(int(cell), cols)
+        p = nav.cell_center(row, col)[[0, 2]] + rng.uniform(-0.5, 0.5, 2) * nav.cell_m
+        got = nav._via_cells(field_, p, row, col)
+        want = _naive_via_cells(nav, field_, p, row, col)
+        assert got[1] == want[1] and got[0] == pytest.approx(want[0], abs=1e-9)
+        assert math.isfinite(got[0])  # on the goal's island

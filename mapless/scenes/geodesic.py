@@ -86,6 +86,8 @@ class GoalField:
     """(n,) int64 the next node on each node's shortest path to the goal; -1 when it is the goal itself."""
     goal_visible: np.ndarray
     """(cells,) bool: the cell's centre sees the goal along a clear straight line."""
+    pocket: tuple[np.ndarray, np.ndarray] | None = None
+    """``pocket_field``'s (distance, first vertex) per flat cell, built on the first query that needs it."""
 
 
 @dataclass(frozen=True)
@@ -343,6 +345,77 @@ def goal_field(graph: CornerGraph, goal: np.ndarray, segs: np.ndarray, radius: f
     nxt = np.where(pred[:n] == n, -1, pred[:n]).astype(np.int64)
     return GoalField(goal=np.asarray(goal, np.float64).copy(), node_dist=dist[:n], node_next=nxt,
                      goal_visible=visible)
+
+
+def cell_first_vertices(graph: CornerGraph, field: GoalField, cells: np.ndarray, centres: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``first_vertex`` at many points at once: (distances (k,), first vertices (k,)) from the x-z ``centres``
+    (k, 2) in the flat ``cells`` (k,), with the same ties (the first of a cell's candidates)."""
+    k = len(cells)
+    dist, vertex = np.full(k, np.inf), np.full(k, -2, np.int64)
+    seen = field.goal_visible[cells]
+    dist[seen] = np.hypot(centres[seen, 0] - field.goal[0], centres[seen, 1] - field.goal[2])
+    vertex[seen] = -1
+    rest = np.nonzero(~seen)[0]
+    lo, hi = graph.served_ptr[cells[rest]], graph.served_ptr[cells[rest] + 1]
+    counts = hi - lo
+    owner = np.repeat(np.arange(len(rest)), counts)
+    cand = graph.served_idx[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())]
+    vals = field.node_dist[cand] + np.hypot(graph.nodes[cand, 0] - centres[rest[owner], 0],
+                                            graph.nodes[cand, 1] - centres[rest[owner], 1])
+    order = np.lexsort((vals, owner))  # stable: equal values keep the candidates' order, as argmin does
+    first = order[np.r_[0, np.flatnonzero(np.diff(owner[order])) + 1]] if len(order) else order
+    best = first[np.isfinite(vals[first])]
+    dist[rest[owner[best]]] = vals[best]
+    vertex[rest[owner[best]]] = cand[best]
+    return dist, vertex
+
+
+def pocket_field(graph: CornerGraph, field: GoalField, navigable: np.ndarray, origin: tuple[float, float],
+                 cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per flat cell: the shortest way to the goal that starts along the navigable cell centres (8-connected, a
+    diagonal only between two navigable sides) and goes on from a centre by its ``first_vertex``, i.e. the
+    minimum over the centres t reachable through the cells of (cell path length to t + first_vertex(t)), with
+    that t's first vertex; (inf, -2) off the navigable cells or where no centre reaches the goal. One Dijkstra
+    from a source joined to every centre by its graph distance (exact multi-source, no cap), for the points the
+    graph cannot place (``navgrid.NavGrid._via_cells``)."""
+    rows, cols = navigable.shape
+    flat = np.flatnonzero(navigable.ravel())
+    n = len(flat)
+    index = np.full(navigable.shape, -1, np.int64)
+    index.ravel()[flat] = np.arange(n)
+    r, c = np.divmod(flat, cols)
+    centres = np.stack([origin[0] + (c + 0.5) * cell_m, origin[1] + (r + 0.5) * cell_m], axis=1)
+    d0, v0 = cell_first_vertices(graph, field, flat, centres)
+    src, dst, weight = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, r1 = 0, rows - dr
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        ok = navigable[r0:r1, c0:c1] & navigable[r0 + dr:r1 + dr, c0 + dc:c1 + dc]
+        if dr and dc:
+            ok &= navigable[r0 + dr:r1 + dr, c0:c1] & navigable[r0:r1, c0 + dc:c1 + dc]
+        rr, cc = np.nonzero(ok)
+        a, b = index[rr + r0, cc + c0], index[rr + r0 + dr, cc + c0 + dc]
+        src += [a, b]
+        dst += [b, a]
+        weight += [np.full(len(a), cell_m * math.hypot(dr, dc))] * 2
+    reach = np.flatnonzero(np.isfinite(d0))
+    src.append(np.full(len(reach), n))
+    dst.append(reach)
+    weight.append(d0[reach] + 1e-12)  # csgraph drops zeros
+    adj = csr_matrix((np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n + 1, n + 1))
+    dist, pred = dijkstra(adj, directed=True, indices=n, return_predecessors=True)
+    root = np.where((pred[:n] == n) | (pred[:n] < 0), np.arange(n), pred[:n])
+    while True:  # pointer doubling to each centre's source centre t
+        up = root[root]
+        if np.array_equal(up, root):
+            break
+        root = up
+    out_d, out_v = np.full(navigable.size, np.inf), np.full(navigable.size, -2, np.int64)
+    finite = np.isfinite(dist[:n])
+    out_d[flat[finite]] = dist[:n][finite] - 1e-12
+    out_v[flat[finite]] = v0[root[finite]]
+    return out_d, out_v
 
 
 def first_vertex(graph: CornerGraph, field: GoalField, p: np.ndarray, cell: int) -> tuple[float, int]:

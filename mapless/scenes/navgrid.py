@@ -24,7 +24,6 @@ the corners of the navigable area, Dijkstra per goal (cached), exact straight li
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -39,8 +38,6 @@ from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.planar import capsule_hit, min_segment_distance, segment_distances
 
 BLOCKED, CLEAR, BOUNDARY = 0, 1, 2
-_NEIGHBOURS = tuple((dr, dc, math.hypot(dr, dc)) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc)
-"""The 8 neighbours of a cell: (row step, column step, length in cells)."""
 TILE_CELLS = 20
 """Side of the tiles that list nearby segments, in cells (1 m at 0.05 m cells)."""
 TOLERANCE_M = 1e-9
@@ -376,45 +373,26 @@ class NavGrid:
         found = geodesic.best_first_vertex(graph, field_, p, self.segments, self.clearance_m)
         return found if math.isfinite(found[0]) else self._via_cells(field_, p, row, col)
 
-    def _via_cells(self, field_: geodesic.GoalField, p: np.ndarray, row: int, col: int,
-                   max_cells: int = 20_000) -> tuple[float, int]:
+    def _via_cells(self, field_: geodesic.GoalField, p: np.ndarray, row: int, col: int) -> tuple[float, int]:
         """The fallback for a navigable point that sees no node reaching the goal: a pocket behind a neck of free
         space narrower than the corner polygons' approximation (a few mm), which the agent's exact motion can pass
-        but the graph cannot. Dijkstra over the navigable cell centres (8-connected, a diagonal only between two
-        navigable sides) from the point's cell (or the navigable centres around it) to the nearest centres with a
-        graph distance (``first_vertex``); the way out of the pocket is then a cell path, an overestimate of at
-        most ~8 % of that short leg. (distance, first vertex of the centre's path), or (inf, -2) when none is
-        found within ``max_cells`` cells."""
-        graph, nav = self.corner_graph(), self.navigable
-        rows, cols = nav.shape
-
-        def centre(r: int, c: int) -> np.ndarray:
-            return self.cell_center(r, c)[[0, 2]]
-
+        but the graph cannot. The way out of the pocket goes along the navigable cell centres, from the point's
+        cell (or the navigable centres around it) to the nearest centre with a graph distance
+        (``geodesic.pocket_field``, built once per goal field: an agent inside a pocket asks at every step); the
+        cell path is an overestimate of at most ~8 % of that short leg. (distance, first vertex of the centre's
+        path), or (inf, -2) when no centre around reaches the goal."""
+        if field_.pocket is None:
+            field_.pocket = geodesic.pocket_field(self.corner_graph(), field_, self.navigable, self.origin,
+                                                  self.cell_m)
+        dist, vertex = field_.pocket
+        nav, (rows, cols) = self.navigable, self.navigable.shape
         around = [(row, col)] if nav[row, col] else [(row + dr, col + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
-        heap = [(float(np.hypot(*(centre(r, c) - p))), r, c) for r, c in around
-                if 0 <= r < rows and 0 <= c < cols and nav[r, c]]
-        heapq.heapify(heap)
-        done = np.zeros(nav.shape, bool)
-        best, best_vertex, popped = math.inf, -2, 0
-        while heap and popped < max_cells:
-            g, r, c = heapq.heappop(heap)
-            if done[r, c]:
-                continue
-            if g >= best:
-                break
-            done[r, c] = True
-            popped += 1
-            d, v = geodesic.first_vertex(graph, field_, centre(r, c), r * cols + c)
-            if g + d < best:
-                best, best_vertex = g + d, v
-            for dr, dc, cells in _NEIGHBOURS:
-                rr, cc = r + dr, c + dc
-                if not (0 <= rr < rows and 0 <= cc < cols) or done[rr, cc] or not nav[rr, cc]:
-                    continue
-                if dr and dc and not (nav[r + dr, c] and nav[r, c + dc]):
-                    continue
-                heapq.heappush(heap, (g + cells * self.cell_m, rr, cc))
+        best, best_vertex = math.inf, -2
+        for r, c in around:
+            if 0 <= r < rows and 0 <= c < cols and nav[r, c] and math.isfinite(dist[r * cols + c]):
+                g = float(np.hypot(*(self.cell_center(r, c)[[0, 2]] - p))) + float(dist[r * cols + c])
+                if g < best:
+                    best, best_vertex = g, int(vertex[r * cols + c])
         return best, best_vertex
 
 
