@@ -389,10 +389,11 @@ class NavGrid:
         around = [(row, col)] if nav[row, col] else [(row + dr, col + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
         best, best_vertex = math.inf, -2
         for r, c in around:
-            if 0 <= r < rows and 0 <= c < cols and nav[r, c] and math.isfinite(dist[r * cols + c]):
-                g = float(np.hypot(*(self.cell_center(r, c)[[0, 2]] - p))) + float(dist[r * cols + c])
-                if g < best:
-                    best, best_vertex = g, int(vertex[r * cols + c])
+            if not (0 <= r < rows and 0 <= c < cols and nav[r, c] and math.isfinite(dist[r * cols + c])):
+                continue
+            g = float(np.hypot(*(self.cell_center(r, c)[[0, 2]] - p))) + float(dist[r * cols + c])
+            if g < best:
+                best, best_vertex = g, int(vertex[r * cols + c])
         return best, best_vertex
 
 
