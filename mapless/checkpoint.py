@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pickle
 import random
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +82,28 @@ def save_weights_only(path: str | Path, state: Mapping[str, Any], fp16: bool = F
     path.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(path, small)
     return path
+
+
+def average_weights(weights: Sequence[Mapping[str, torch.Tensor]], names: Sequence[str],
+                    error: type[CheckpointError] = CheckpointError) -> dict[str, torch.Tensor]:
+    """The element-wise mean of several state dicts of one network (checkpoint averaging: the mean of a run's late
+    checkpoints is often better than any of them), computed in float64 and stored in the first's dtypes. Every one
+    must have the same entries and shapes, and equal non-float entries; ``names`` (the files) name the one that
+    differs in ``error``."""
+    first = weights[0]
+    for other, name in zip(weights[1:], names[1:]):
+        if other.keys() != first.keys():
+            diff = sorted(set(other) ^ set(first))[:3]
+            raise error(f"{name}: cannot average with {names[0]}: different weights ({', '.join(diff)})")
+        for key, value in first.items():
+            if other[key].shape != value.shape:
+                raise error(f"{name}: cannot average with {names[0]}: {key} has shape {tuple(other[key].shape)}, "
+                            f"not {tuple(value.shape)}")
+            if not value.is_floating_point() and not torch.equal(other[key], value):
+                raise error(f"{name}: cannot average with {names[0]}: integer entry {key} differs")
+    return {key: (torch.stack([w[key].double() for w in weights]).mean(0).to(value.dtype)
+                  if value.is_floating_point() else value.clone())
+            for key, value in first.items()}
 
 
 def half_weights(weights: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -131,6 +131,8 @@ REDWOOD_TABLE = config_arg("--redwood-table", "sensor_noise.redwood_table_path",
                            "redwood-depth-dist-model.npy) instead of the package's fit", metavar="PATH")
 EXPORT = [arg("checkpoint", help="a training checkpoint (last.pt / best.pt)"), arg("out", help="output .pt"),
           arg("--fp16", action="store_true", help="store the weights as float16 (half the bytes)")]
+VO_EXPORT = [arg("checkpoint", nargs="+", help="a training checkpoint (last.pt / best.pt), or several of one network "
+                 "to average their weights (e.g. a run's epoch-end copies)"), *EXPORT[1:]]
 
 
 @dataclass(frozen=True)
@@ -630,7 +632,8 @@ COMMANDS = [
                    "in this process)", type=non_negative_int),
         config_arg("--seed", "vo_train.seed", "training seed (default: 0)", type=non_negative_int),
     ], cmd_vo_train),
-    Command(("vo", "export"), "write a weights-only copy of a VO checkpoint (to ship)", EXPORT, cmd_vo_export),
+    Command(("vo", "export"), "write a weights-only copy of a VO checkpoint, or the average of several (to ship)",
+            VO_EXPORT, cmd_vo_export),
     Command(("vo", "eval"), "per-action translation / rotation error of a VO checkpoint (and the odometries)", [
         arg("--checkpoint", default=None, help="VO checkpoint (required unless --odometry geometric)"),
         arg("--odometry", default=None, choices=("learned", "geometric", "fused"),

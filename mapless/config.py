@@ -605,16 +605,16 @@ class OdometryConfig:
     quadrature to the action-mean prior's (the actuation noise alone does not expect it) and to the gate of the
     fused odometry (the learned VO's covariance, which holds its errors on collisions, stays its MAP prior)."""
     learned_covariance: tuple[tuple[float, ...], ...] = (
-        (0.000483, 4.97e-06, 0.000128, 4.97e-06, 0.000319, 4.68e-09, 0.000128, 4.68e-09, 0.000114),
-        (0.000898, -4.2e-06, 0.00039, -4.2e-06, 0.000237, -5.4e-05, 0.00039, -5.4e-05, 0.000533),
-        (0.00087, -3.59e-06, 0.000397, -3.59e-06, 0.000234, 3.25e-05, 0.000397, 3.25e-05, 0.000521),
+        (0.000406, 1.41e-05, 0.000101, 1.41e-05, 0.000265, 1.45e-06, 0.000101, 1.45e-06, 9.39e-05),
+        (0.00089, -3.65e-06, 0.000384, -3.65e-06, 0.000237, -6.03e-05, 0.000384, -6.03e-05, 0.000479),
+        (0.000873, -4.17e-06, 0.000382, -4.17e-06, 0.000234, 3.63e-05, 0.000382, 3.63e-05, 0.00046),
     )
     """Error second moment E[e e^T] of the learned VO with TTA (the shipped cpu checkpoint) over (dx, dz, dyaw),
     m^2 / m rad / rad^2, per VO action (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT), each 3x3 row-major: the fused
     odometry's prior covariance. Measured on 3,000 train pairs collected with seed 1 (train houses, pairs the VO
     did not train on: ``mapless vo collect --split train --pairs 3000 --seed 1``) as the ``second_moment`` of
-    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 2.2 / 1.8 cm / 1.1 crad forward,
-    3.0 / 1.5 cm / 2.3 crad per turn (the 25k-step VO shipped before: 2.9 / 2.5 / 1.6 and 3.0 / 1.5 / 2.9)."""
+    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 2.0 / 1.6 cm / 0.97 crad forward,
+    3.0 / 1.5 cm / 2.2 crad per turn (the VO shipped before it: 2.2 / 1.8 / 1.1 and 3.0 / 1.5 / 2.3)."""
 
     def __post_init__(self) -> None:
         if self.calibration_layout not in (None, "v0.1.7", "80x80x5"):

@@ -28,8 +28,8 @@ GT_POLICY = [  # test-0-0, test-0-1: steps, collisions, SPL
 """The shipped policy with ground-truth egomotion on the first two test episodes."""
 
 LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final localization error (m)
-    (336, 27, 0.0, 0.9643462685236278),
-    (38, 9, 0.6147784000246045, 0.21379555790486582),
+    (36, 3, 0.7267318574036628, 0.3132736832924776),
+    (38, 9, 0.6147784000246045, 0.2641472846894196),
 ]
 """The paper's agent (the shipped policy localized by the shipped VO with TTA) on the same episodes."""
 

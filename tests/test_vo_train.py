@@ -329,6 +329,29 @@ def test_fp16_export_halves_the_weights_and_predicts_within_half_precision(tmp_p
     torch.testing.assert_close(got, want, rtol=0, atol=2e-3 * float(want.abs().max()) + 1e-5)
 
 
+def test_export_of_several_checkpoints_holds_their_mean_weights_and_refuses_another_network(tmp_path):
+    train(FAST, _pairs(16, seed=11), _pairs(8, seed=12), tmp_path / "a", epochs=1, progress=False)
+    train(FAST, _pairs(16, seed=13), _pairs(8, seed=12), tmp_path / "b", epochs=1, seed=1, progress=False)
+    paths = [tmp_path / "a" / "last.pt", tmp_path / "b" / "last.pt"]
+    mean = export_vo_weights(paths, tmp_path / "mean.pt")
+    a, b, got = (read_checkpoint(p)["model"] for p in (*paths, mean))
+    assert not torch.equal(a["fc.0.weight"], b["fc.0.weight"])
+    for key in a:
+        assert got[key].dtype == a[key].dtype
+        torch.testing.assert_close(got[key], (a[key] + b[key]) / 2, rtol=0, atol=1e-7)
+    state = read_checkpoint(mean)
+    assert state["averaged_from"] == [{"path": "last.pt", "step": 2}, {"path": "last.pt", "step": 2}]
+    assert state["step"] == 2 and state["optimizer"] == {}
+    load_vo_checkpoint(mean)  # loads as an ordinary shipped VO
+
+    wider = replace(FAST, vo=replace(FAST.vo, fc_width=FAST.vo.fc_width * 2))
+    train(wider, _pairs(16, seed=11), _pairs(8, seed=12), tmp_path / "c", epochs=1, progress=False)
+    with pytest.raises(CheckpointError, match=r"a/last.pt: cannot average with .*c/last.pt, another network: "
+                                              r"fc_width"):
+        export_vo_weights([paths[0], tmp_path / "c" / "last.pt"], tmp_path / "bad.pt")
+    assert not (tmp_path / "bad.pt").exists()
+
+
 def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
     val_data = _pairs(8, seed=12)
     train(FAST, _pairs(16, seed=11), val_data, tmp_path / "a", epochs=1, progress=False)
@@ -548,6 +571,26 @@ def test_vo_train_checkpoints_at_the_signalled_step_and_resumes_exactly(tmp_path
     _assert_identical(read_checkpoint(tmp_path / "whole" / "last.pt"), read_checkpoint(tmp_path / "split" / "last.pt"),
                       "last.pt")
     assert signal.getsignal(signum) == handler
+
+
+class _Counted(_Plain):
+    """An iterable that says how many pairs an epoch yields, as PairShardDataset does."""
+
+    @property
+    def num_pairs(self) -> int:
+        return len(self.samples)
+
+
+def test_max_steps_on_the_last_batch_of_a_counted_iterable_validates_that_epoch(tmp_path):
+    data, val_data = _Counted(_pairs(20, seed=7)), _pairs(8, seed=8)  # batch 8: 3 steps per epoch, the last of 4
+    stopped = train(FAST, data, val_data, tmp_path / "stopped", epochs=3, max_steps=6, progress=False)
+    assert stopped["interrupted"] and stopped["epochs_completed"] == 2
+    assert [h["step"] for h in stopped["history"]] == [3, 6]
+    mid = train(FAST, data, val_data, tmp_path / "mid", epochs=3, max_steps=5, progress=False)
+    assert mid["epochs_completed"] == 1 and [h["step"] for h in mid["history"]] == [3]
+    uncounted = train(FAST, _Plain(_pairs(20, seed=7)), val_data, tmp_path / "plain", epochs=3, max_steps=6,
+                      progress=False)
+    assert uncounted["epochs_completed"] == 1  # an epoch's end is only seen when the iterator runs out
 
 
 def test_max_steps_on_an_epochs_last_batch_validates_that_epoch(tmp_path):

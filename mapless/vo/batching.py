@@ -100,7 +100,9 @@ def epoch_indices(length: int, seed: int, epoch: int, rank: int, world_size: int
 
 def epoch_batches(data: Any, tc: Any, collate: Any, epoch: int, skip: int, rank: int,
                    world_size: int) -> tuple[Iterator, int | None]:
-    """Batches of ``epoch`` after the first ``skip`` consumed ones, and the epoch's batch count (None if unknown)."""
+    """Batches of ``epoch`` after the first ``skip`` consumed ones, and the epoch's batch count: known for map-style
+    data, and for an iterable with an integer ``num_pairs`` (what it yields per epoch, as ``PairShardDataset``) read
+    in this process by one rank (workers batch their own share, and ranks stop an epoch together, so then None)."""
     loader_seed = tc.seed * 1_000_003 + epoch
     if is_map_style(data):
         indices = epoch_indices(len(data), tc.seed, epoch, rank, world_size)
@@ -114,4 +116,6 @@ def epoch_batches(data: Any, tc: Any, collate: Any, epoch: int, skip: int, rank:
     for _ in range(skip):
         if next(batches, None) is None:
             break
-    return batches, None
+    count = getattr(data, "num_pairs", None)
+    known = isinstance(count, int) and tc.num_workers == 0 and world_size == 1
+    return batches, math.ceil(count / tc.batch_size) if known else None

@@ -44,7 +44,7 @@ import itertools
 import math
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -60,6 +60,7 @@ from mapless.actions import MOVE_FORWARD
 from mapless.checkpoint import (
     CheckpointError,
     all_rng_states,
+    average_weights,
     load_optimizer,
     load_weights,
     resume_or_start,
@@ -70,7 +71,7 @@ from mapless.checkpoint import (
 )
 from mapless.config import Config
 from mapless.distributed import DistInfo, mean_over_ranks, setup_distributed
-from mapless.plain import json_safe
+from mapless.plain import config_differences, json_safe
 from mapless.run_control import RunLog, StopRequest
 from mapless.vo.augment import PairBatch, random_augment
 from mapless.vo.batching import collate_pairs, epoch_batches, is_map_style, split_pair
@@ -91,10 +92,28 @@ OTHER_STAGES = ("policy", "policy_train", "odometry")
 # Checkpoints
 
 
-def export_vo_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) -> Path:
+def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | Path, fp16: bool = False) -> Path:
     """A small shippable copy of a VO checkpoint: weights, config, step, history, no optimizer or RNG state;
-    ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
-    return save_weights_only(out, read_vo_checkpoint(checkpoint), fp16)
+    ``fp16`` stores the weights as float16 (loading restores float32 parameters).
+
+    Several checkpoints (e.g. a run's epoch-end ``last.pt`` copies) are averaged (``average_weights``): the copy
+    holds their mean weights, the last one's other entries, and ``averaged_from`` (each file's name and step).
+    Their networks (config section ``vo``) must be the same; CheckpointError names the first that differs."""
+    paths = [checkpoint] if isinstance(checkpoint, (str, Path)) else list(checkpoint)
+    if not paths:
+        raise CheckpointError("vo export: no checkpoint given")
+    states = [read_vo_checkpoint(path) for path in paths]
+    state = states[-1]
+    if len(states) > 1:
+        for other, path in zip(states[:-1], paths[:-1]):
+            diff = config_differences(other["config"].get("vo", {}), state["config"].get("vo", {}),
+                                      saved_name=f"in {path}", current_name=f"in {paths[-1]}")
+            if diff:
+                raise CheckpointError(f"{path}: cannot average with {paths[-1]}, another network: {diff[0]}")
+        names = [str(path) for path in paths]
+        state = {**state, "model": average_weights([s["model"] for s in states], names),
+                 "averaged_from": [{"path": Path(path).name, "step": int(s["step"])} for path, s in zip(paths, states)]}
+    return save_weights_only(out, state, fp16)
 
 
 def resume_ignores() -> list[str]:
