@@ -303,6 +303,11 @@ class VOTrainConfig:
     swap_p: float = 0.0
     """Per-turn probability of the Swap augmentation; off by default because Swap alone hurt in the paper (Table 1
     r8 vs r6), though Flip+Swap (0.5, 0.5) is its best at 1.5M pairs."""
+    rotation_weight: float = 1.0
+    """Weight of the dyaw term in the training MSE, ``mean(dx^2 + dy^2 + dz^2 + w dyaw^2) / 4`` of the errors in
+    metres and radians; 1 is the paper's plain MSE. Per-step yaw errors are ~10x smaller in radians than the
+    translation errors in metres, so the plain MSE spends little of the network on heading, which the agent
+    integrates over the whole episode (a heading error moves the goal by the remaining distance times it)."""
     val_tta: bool = False
     """Also report validation MAE with test-time ensembling (Flip + Swap); costs about 3x a plain validation."""
     checkpoint_every: int = 1000
@@ -320,6 +325,8 @@ class VOTrainConfig:
     def __post_init__(self) -> None:
         if self.lr < 0 or self.batch_size < 1 or self.epochs < 0 or self.patience < 1 or self.min_delta < 0:
             raise ValueError("VO training needs lr >= 0, batch_size >= 1, epochs >= 0, patience >= 1, min_delta >= 0")
+        if not 0.0 < self.rotation_weight < float("inf"):
+            raise ValueError(f"VO rotation_weight={self.rotation_weight} must be a positive finite number")
         if not (0.0 <= self.flip_p <= 1.0 and 0.0 <= self.swap_p <= 1.0):
             raise ValueError(f"VO flip_p={self.flip_p} and swap_p={self.swap_p} must lie in [0, 1]")
         if self.checkpoint_every < 1 or self.log_every < 1 or self.num_workers < 0:

@@ -32,7 +32,7 @@ from mapless.vo.batching import collate_pairs, epoch_indices
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import VOModel, load_vo_checkpoint
 from mapless.vo.model import read_vo_checkpoint as read_checkpoint
-from mapless.vo.train import export_vo_weights, train
+from mapless.vo.train import egomotion_loss, export_vo_weights, train
 
 FAST = replace(
     TINY,
@@ -294,6 +294,26 @@ def test_corrupt_or_unsafe_checkpoints_fail_naming_the_file(tmp_path):
         load_vo_checkpoint(tmp_path / "missing.pt")
 
 
+def test_egomotion_loss_weights_only_the_yaw_term():
+    pred = torch.tensor([[0.1, 0.0, -0.2, 0.03], [0.0, 0.01, -0.25, -0.5]])
+    target = torch.tensor([[0.0, 0.0, -0.25, 0.0], [0.02, 0.0, -0.25, -0.48]])
+    assert torch.equal(egomotion_loss(pred, target), F.mse_loss(pred, target))  # 1: the paper's MSE, same bits
+    by_hand = ((0.01 + 0.0025 + 4 * 0.0009) + (0.0004 + 0.0001 + 4 * 0.0004)) / 8
+    assert egomotion_loss(pred, target, 4.0).item() == pytest.approx(by_hand, rel=1e-6)
+    with pytest.raises(ValueError, match="rotation_weight=0.0"):
+        replace(FAST.vo_train, rotation_weight=0.0)
+
+
+def test_a_weighted_run_validates_and_keeps_its_best_on_the_weighted_loss(tmp_path):
+    val_data = _pairs(8, seed=12)
+    config = replace(FAST, vo_train=replace(FAST.vo_train, rotation_weight=8.0))
+    summary = train(config, _pairs(16, seed=11), val_data, tmp_path, epochs=1, seed=5, progress=False)
+    model, saved = load_vo_checkpoint(tmp_path / "last.pt")
+    assert saved.vo_train.rotation_weight == 8.0
+    weighted, plain = (evaluate_vo(model, val_data, rotation_weight=w)["loss"] for w in (8.0, 1.0))
+    assert summary["val"]["loss"] == pytest.approx(weighted, rel=1e-9, abs=0) and weighted > plain
+
+
 def test_load_vo_checkpoint_returns_the_trained_model_and_config(tmp_path):
     val_data = _pairs(8, seed=12)
     summary = train(FAST, _pairs(16, seed=11), val_data, tmp_path, epochs=1, seed=5, progress=False)
@@ -414,6 +434,9 @@ def test_per_action_mae_is_table_s1_on_hand_computed_values():
         assert m[name]["rotation_crad"] == pytest.approx(r_crad, abs=1e-5), name
         assert m[name]["count"] == count
     assert m["loss"] == pytest.approx((1e-4 + 6e-4 + 4e-4 + 1e-4) / 16, rel=1e-5) and m["count"] == 4
+    weighted = evaluate_vo(_TableModel(table), data, batch_size=3, rotation_weight=10.0)
+    assert weighted["loss"] == pytest.approx((1e-4 + (5e-4 + 10 * 1e-4) + 10 * 4e-4 + 1e-4) / 16, rel=1e-5)
+    assert weighted["forward"] == m["forward"] and weighted["left"] == m["left"]  # the MAEs are unweighted
     only_forward = evaluate_vo(_TableModel(table), data[:2])
     assert only_forward["right"]["count"] == 0 and np.isnan(only_forward["right"]["translation_cm"])
     assert only_forward["total"]["translation_cm"] == pytest.approx(2.0, abs=1e-5)

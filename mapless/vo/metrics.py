@@ -29,10 +29,11 @@ ACTION_NAMES = ("forward", "left", "right")
 
 @torch.no_grad()
 def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: int = 32,
-                num_workers: int = 0, progress: bool = False) -> dict[str, Any]:
+                num_workers: int = 0, progress: bool = False, rotation_weight: float = 1.0) -> dict[str, Any]:
     """VO error on ``data`` (samples as in the module docstring), per action as Table S1 defines it.
 
-    Returns ``{'loss': MSE over all 4 outputs (the training loss, metres / radians), 'count': pairs, 'forward' |
+    Returns ``{'loss': MSE over all 4 outputs (metres / radians; the dyaw term weighted by ``rotation_weight``,
+    the training objective ``mapless.vo.train.egomotion_loss``; 1 is the plain MSE), 'count': pairs, 'forward' |
     'left' | 'right' | 'total': {'translation_cm': mean over pairs of 100 (|dx err| + |dy err| + |dz err|),
     'rotation_crad': mean over pairs of 100 |dyaw err|, 'count': pairs}}``; 'total' pools all pairs; a group
     without pairs reads NaN. ``tta`` predicts with the paper's test-time ensembling (Flip + Swap,
@@ -53,7 +54,7 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     def model_fn(frames_t: torch.Tensor, frames_t1: torch.Tensor, env_action: torch.Tensor) -> torch.Tensor:
         return module(torch.cat([frames_t, frames_t1], dim=1), vo_action(env_action))
 
-    # Per action: pairs, sum |translation err| (m), sum |yaw err| (rad), sum of squared errors over the 4 outputs.
+    # Per action: pairs, sum |translation err| (m), sum |yaw err| (rad), sum of (weighted) squared errors.
     sums = torch.zeros(config.num_actions, 4, dtype=torch.float64, device=device)
     was_training = module.training
     module.eval()
@@ -69,9 +70,8 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
             else:
                 pred = module(pair, action)
             err = (pred - egomotion).to(torch.float64)
-            rows = torch.stack(
-                [torch.ones_like(err[:, 0]), err[:, :3].abs().sum(1), err[:, 3].abs(), err.square().sum(1)], dim=1
-            )
+            squared = err[:, :3].square().sum(1) + rotation_weight * err[:, 3].square()
+            rows = torch.stack([torch.ones_like(err[:, 0]), err[:, :3].abs().sum(1), err[:, 3].abs(), squared], dim=1)
             sums.index_add_(0, action, rows)
     finally:
         module.train(was_training)

@@ -2,8 +2,9 @@
 
 ``train`` reads top to bottom: data -> (resume) -> epochs of [augment -> MSE -> Adam step -> log -> checkpoint]
 -> validation -> best checkpoint / early stopping. The objective is the paper's: Adam (lr 1e-4), batch 32, and a
-plain, unweighted MSE over the four outputs ``(dx, dy, dz, dyaw)`` in metres and radians (the paper states only
-"MSE on translation and rotation"; no weighting is added). Flip / Swap augment each training pair with the
+plain MSE over the four outputs ``(dx, dy, dz, dyaw)`` in metres and radians (the paper states only "MSE on
+translation and rotation"); ``VOTrainConfig.rotation_weight`` weights the dyaw term (``egomotion_loss``; 1, the
+default, is the paper's). Flip / Swap augment each training pair with the
 probabilities of ``VOTrainConfig`` (``mapless.vo.augment.random_augment``).
 
 Data: any map-style ``Dataset`` (``__len__`` + ``__getitem__``, e.g. a list), ``IterableDataset`` or re-iterable
@@ -239,6 +240,17 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     return run, pending_rng, event
 
 
+def egomotion_loss(pred: torch.Tensor, target: torch.Tensor, rotation_weight: float = 1.0) -> torch.Tensor:
+    """The training objective on (B, 4) ``(dx, dy, dz, dyaw)``: the MSE over the four outputs with the dyaw
+    squared error weighted by ``rotation_weight`` (``VOTrainConfig.rotation_weight``); 1 is ``F.mse_loss``
+    itself (the paper's plain MSE, the same bits)."""
+    if rotation_weight == 1.0:
+        return F.mse_loss(pred, target)
+    weights = torch.ones(pred.shape[-1], dtype=pred.dtype, device=pred.device)
+    weights[-1] = rotation_weight
+    return ((pred - target).square() * weights).mean()
+
+
 def _synced(batches: Iterator, world_size: int, device: torch.device) -> Iterator:
     """Yield batches while every rank still has one (iterable shards may differ in length; DDP needs lockstep)."""
     for batch in batches if world_size == 1 else itertools.chain(batches, [None]):
@@ -273,7 +285,7 @@ def _train_epoch(run: _Run, train_data: Any, max_steps: int | None, bar: tqdm,
                              tc.flip_p, tc.swap_p)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.bf16):
             pred = run.ddp_model(torch.cat([aug.frames_t, aug.frames_t1], dim=1), vo_action(aug.action))
-        loss = F.mse_loss(pred.float(), aug.egomotion)
+        loss = egomotion_loss(pred.float(), aug.egomotion, tc.rotation_weight)
         run.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         run.optimizer.step()
@@ -301,10 +313,10 @@ def _train_epoch(run: _Run, train_data: Any, max_steps: int | None, bar: tqdm,
 def _validate_epoch(run: _Run, val_data: Any) -> None:
     """Validate the finished epoch, keep the best checkpoint, count towards early stopping, checkpoint."""
     tc, p = run.config.vo_train, run.progress
-    metrics = evaluate_vo(run.model, val_data, tta=False, batch_size=tc.batch_size, num_workers=tc.num_workers)
+    kwargs = {"batch_size": tc.batch_size, "num_workers": tc.num_workers, "rotation_weight": tc.rotation_weight}
+    metrics = evaluate_vo(run.model, val_data, tta=False, **kwargs)
     if tc.val_tta:
-        metrics["tta"] = evaluate_vo(run.model, val_data, tta=True, batch_size=tc.batch_size,
-                                     num_workers=tc.num_workers)
+        metrics["tta"] = evaluate_vo(run.model, val_data, tta=True, **kwargs)
     improved = metrics["loss"] < p.best_val_loss - tc.min_delta
     if improved:
         p.best_val_loss, p.best_epoch, p.epochs_since_best = metrics["loss"], p.epoch, 0
