@@ -624,7 +624,8 @@ COMMANDS = [
         arg("--init", default=None, help="start from this VO checkpoint's weights (fine-tuning)"),
         config_arg("--families", "vo_data.families", "house families of the data, comma-separated",
                    type=family_list),
-        config_arg("--bf16", "vo_train.bf16", "bfloat16 autocast forward (2x faster on AMX CPUs)",
+        config_arg("--bf16", "vo_train.bf16", "bfloat16 autocast forward (faster only on CPUs with AMX or AVX512-BF16; "
+                   "emulated and ~14x slower on AVX2-only ones)",
                    action="store_const", const=True),
         config_arg("--lr", "vo_train.lr", "Adam learning rate (default: the paper's 1e-4); resuming with a lower "
                    "one continues at it (a step decay by hand)", type=positive_float),

@@ -318,7 +318,8 @@ class VOTrainConfig:
     """DataLoader worker processes per rank."""
     bf16: bool = False
     """Run the training forward pass under bfloat16 autocast (weights, optimizer and loss stay float32): measured
-    2x faster steps on CPUs with AMX-BF16 (this project's VMs); validation always runs in float32."""
+    2x faster steps on CPUs with AMX-BF16 and 1.6x with AVX512-BF16, but ~14x *slower* on an AVX2-only CPU, where
+    oneDNN emulates bf16 (``vo train`` warns there); validation always runs in float32."""
     seed: int = 0
     """Base seed: shuffling uses it as is (equal on every rank); dropout and augmentation use seed + rank."""
 

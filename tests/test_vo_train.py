@@ -314,6 +314,22 @@ def test_a_weighted_run_validates_and_keeps_its_best_on_the_weighted_loss(tmp_pa
     assert summary["val"]["loss"] == pytest.approx(weighted, rel=1e-9, abs=0) and weighted > plain
 
 
+def test_bf16_on_a_cpu_that_emulates_it_warns_and_still_trains(tmp_path, monkeypatch):
+    import warnings
+
+    import mapless.vo.train as vo_train
+
+    config = replace(FAST, vo_train=replace(FAST.vo_train, bf16=True))
+    monkeypatch.setattr(vo_train, "cpu_has_native_bf16", lambda: False)
+    with pytest.warns(UserWarning, match="bf16 autocast on a CPU without AVX512-BF16 or AMX"):
+        summary = train(config, _pairs(4, seed=11), _pairs(2, seed=12), tmp_path / "a", epochs=1, progress=False)
+    assert summary["epochs_completed"] == 1
+    monkeypatch.setattr(vo_train, "cpu_has_native_bf16", lambda: True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*bf16.*")
+        train(config, _pairs(4, seed=11), _pairs(2, seed=12), tmp_path / "b", epochs=1, progress=False)
+
+
 def test_load_vo_checkpoint_returns_the_trained_model_and_config(tmp_path):
     val_data = _pairs(8, seed=12)
     summary = train(FAST, _pairs(16, seed=11), val_data, tmp_path, epochs=1, seed=5, progress=False)

@@ -45,6 +45,7 @@ import itertools
 import math
 import sys
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -240,6 +241,15 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     return run, pending_rng, event
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AVX512-BF16 or AMX-BF16); elsewhere (e.g. AVX2 only) oneDNN
+    emulates it and a bf16 autocast step is many times slower than float32. True when torch cannot tell."""
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    if any(probe is None for probe in probes):
+        return True
+    return any(probe() for probe in probes)
+
+
 def egomotion_loss(pred: torch.Tensor, target: torch.Tensor, rotation_weight: float = 1.0) -> torch.Tensor:
     """The training objective on (B, 4) ``(dx, dy, dz, dyaw)``: the MSE over the four outputs with the dyaw
     squared error weighted by ``rotation_weight`` (``VOTrainConfig.rotation_weight``); 1 is ``F.mse_loss``
@@ -373,6 +383,10 @@ def train(
     config = replace(config, vo_train=replace(config.vo_train, **{k: v for k, v in overrides.items() if v is not None}))
     tc, out_dir = config.vo_train, Path(out_dir)
     info, owns_group = setup_distributed(device)
+    if tc.bf16 and info.device.type == "cpu" and not cpu_has_native_bf16():
+        warnings.warn("vo train: bf16 autocast on a CPU without AVX512-BF16 or AMX (this one: "
+                      f"{torch.backends.cpu.get_cpu_capability()}) is emulated, ~14x slower per step than float32 on "
+                      "a 2-core AVX2 EPYC (measured); train without --bf16 (vo_train.bf16) here", stacklevel=2)
     run = None
     try:
         run, pending_rng, start = _start_run(config, train_data, out_dir, info, resume=resume, init=init)
