@@ -560,6 +560,7 @@ def test_two_process_ddp_matches_one_process_with_the_full_batch(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:vo train. bf16 autocast on a CPU without:UserWarning")
 def test_bf16_autocast_trains_close_to_float32(tmp_path):
     """bf16 changes the rounding of each step, not the optimisation: 20 steps land near the float32 run."""
     data, val = _pairs(64, seed=30), _pairs(16, seed=31)
