@@ -171,6 +171,7 @@ def resume_or_start(
     init_what: str,
     error: type[CheckpointError],
     identity: Mapping[str, Any] | None = None,
+    init_ignore: Iterable[str] = (),
 ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     """The checkpoint a training run continues, or the one it starts from, validated before anything is written.
 
@@ -179,7 +180,8 @@ def resume_or_start(
     equal those values, else ``error`` names the file and the first differences (a field the stored config lacks,
     written before the field existed, reads as its default). Otherwise returns ``(None,
     init_state)``: ``init`` (or None) read with ``read``, whose ``init_section`` of the config (the network:
-    'vo' or 'policy') must equal ``config``'s."""
+    'vo' or 'policy') must equal ``config``'s apart from the names in ``init_ignore`` (fields of that section that
+    change no weight, e.g. 'derotate')."""
     if resume and last_path.exists():
         state = read(last_path)
         diffs = [f"{key}: {state.get(key)!r} in the checkpoint, {value!r} now"
@@ -196,7 +198,8 @@ def resume_or_start(
     if init is None:
         return None, None
     init_state = read(init)
-    diffs = config_differences(checkpoint_config(init_state, init, error).to_dict()[init_section], config[init_section])
+    diffs = config_differences(checkpoint_config(init_state, init, error).to_dict()[init_section], config[init_section],
+                               init_ignore)
     if diffs:
         raise error(f"{init}: its {init_what} differs ({'; '.join(diffs[:4])})")
     return None, init_state

@@ -631,6 +631,8 @@ COMMANDS = [
                    "one continues at it (a step decay by hand)", type=positive_float),
         config_arg("--workers", "vo_train.num_workers", "DataLoader worker processes (default: the preset's; 0 = "
                    "in this process)", type=non_negative_int),
+        config_arg("--derotate", "vo.derotate", "de-rotate frame t+1 of turn pairs by the commanded yaw before the "
+                   "encoder (beyond the paper; may differ from --init's)", action="store_const", const=True),
         config_arg("--rotation-weight", "vo_train.rotation_weight", "weight of the dyaw term in the MSE (default: "
                    "1, the paper's plain MSE)", type=positive_float),
         config_arg("--seed", "vo_train.seed", "training seed (default: 0)", type=non_negative_int),

@@ -256,6 +256,12 @@ class VOModelConfig:
     """Embedded actions: 0 MOVE_FORWARD, 1 TURN_LEFT, 2 TURN_RIGHT (env actions 1..3 minus 1; STOP has no pair)."""
     seed: int = 0
     """Seed of the N(0, 1) draw of the frozen action embedding."""
+    derotate: bool = False
+    """De-rotate frame t+1 of a turn pair by the turn's commanded yaw (``MotionConfig.turn_deg``) before the
+    encoder, so a turn pair differs only by its actuation noise, as a forward pair does (a depth-free homography
+    of the camera's pure rotation; ``mapless.vo.model.derotation_grids``). Not in the paper (off in both presets
+    until a checkpoint trained with it ships): its early fusion must otherwise match content shifted by 30 deg of
+    a 70 deg view. Changes no weight, so a plain checkpoint can seed a derotating fine-tune (``vo train --init``)."""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("resnet18", "resnet50", "tiny"):

@@ -152,7 +152,7 @@ def _measure(config: Config, batches: Iterator, steps: int, repeats: int, seed: 
     """Warm-up then ``repeats`` timed runs of ``steps`` training steps on a fresh model fed from ``batches``; the
     iterator (and its workers) is dropped at the end."""
     torch.manual_seed(seed)
-    model = VOModel(config.vo)
+    model = VOModel.from_config(config)
     model.train()
     optimizer = torch.optim.Adam(model.parameters(), lr=config.vo_train.lr)
 

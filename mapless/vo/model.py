@@ -13,12 +13,18 @@ channel order is [depth_t, rgb_t, depth_t1, rgb_t1]; its embedding is an ``nn.Em
 (used detached) and is concatenated *before* the features; its dropout also acts on the flattened features before
 the first FC; its paper configs use hidden sizes [512, 512], i.e. ``fc_layers=3``, and 35 compression channels.
 
+De-rotation (``VOModelConfig.derotate``, beyond the paper): before the encoder, frame t+1 of a turn pair is warped
+into frame t's view by the turn's commanded yaw (``derotation_grids``: the camera's pure rotation, a homography
+that needs no depth), so what is left for the network is the actuation noise, as in a forward pair. It runs inside
+``forward``, so training, test-time ensembling and the agent see the same input; forward rows are not touched.
+
 Output: (B, 4) float32 ``(dx, dy, dz, dyaw)``, the pose after the step in the agent frame before it (metres,
 radians), the convention of ``mapless/geometry.py`` (x right, y up, z backward, yaw left-positive).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,7 +36,8 @@ from torch import nn
 
 from mapless.actions import MOVE_FORWARD, TURN_RIGHT
 from mapless.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, load_weights
-from mapless.config import Config, VOModelConfig, upgrade_config_dict
+from mapless.config import CameraConfig, Config, MotionConfig, VOModelConfig, upgrade_config_dict
+from mapless.geometry import pitch_rotation, pixel_rays, yaw_rotation
 from mapless.nets.resnet import NormLayer, ResNet, build_resnet, compression_head, feature_size
 
 EGOMOTION_DIM = 4
@@ -128,6 +135,39 @@ def vo_action(env_action: np.ndarray | torch.Tensor | int) -> torch.Tensor:
     return action - MOVE_FORWARD
 
 
+def derotation_grids(
+    height: int, width: int, hfov_deg: float, pitch_deg: float, turn_deg: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``grid_sample`` grids and depth factors that warp frame t+1 of a commanded turn into frame t's view.
+
+    Returns ``grid`` (2, height, width, 2) float32, normalized (x, y) sampling positions in frame t+1 for every
+    pixel centre of frame t (``align_corners=False`` convention; rays that leave frame t+1's view sample outside
+    [-1, 1], i.e. zeros), and ``depth_scale`` (2, height, width) float32, the factor from frame t+1's z-depth of
+    the sampled point to its z-depth in frame t; row 0 is TURN_LEFT (agent yaw +``turn_deg``), row 1 TURN_RIGHT.
+
+    Geometry (``mapless.geometry``: x right, y up, z backward; the camera pitched by ``pitch_deg`` about x, at the
+    agent's vertical axis): a turn by yaw ``a`` rotates the camera by ``R = P^T Y(a)^T P`` (P the pitch, Y the yaw
+    rotation), so frame t's ray ``d`` (z = -1) meets frame t+1 along ``q = R d``, seen at pixel ``q_x / -q_z``,
+    ``q_y / q_z`` (times the focal length) with z-depth ``s * -q_z`` for a point at z-depth ``s`` in frame t. For
+    a pure rotation the warp is exact (up to bilinear resampling); a turn's actuation noise is what remains.
+    """
+    rays = pixel_rays(width, height, hfov_deg).reshape(-1, 3)
+    tan_x = math.tan(math.radians(hfov_deg) / 2.0)
+    tan_y = tan_x * height / width
+    pitch = pitch_rotation(math.radians(pitch_deg))
+    grids, scales = [], []
+    for yaw in (math.radians(turn_deg), -math.radians(turn_deg)):
+        q = rays @ (pitch.T @ yaw_rotation(yaw).T @ pitch).T
+        ahead = -q[:, 2]
+        visible = ahead > 1e-6
+        depth = np.where(visible, ahead, 1.0)
+        grid = np.stack([q[:, 0] / depth / tan_x, -q[:, 1] / depth / tan_y], axis=-1)
+        grid[~visible] = 2.0  # outside [-1, 1]: zeros
+        grids.append(grid.reshape(height, width, 2))
+        scales.append(np.where(visible, 1.0 / depth, 0.0).reshape(height, width))
+    return (torch.from_numpy(np.stack(grids)).float(), torch.from_numpy(np.stack(scales)).float())
+
+
 def build_encoder(config: VOModelConfig, norm_layer: NormLayer | None = None) -> ResNet:
     """The ResNet named by ``config.encoder`` for ``config.in_channels`` input channels."""
     return build_resnet(config.encoder, config.in_channels, config.base_planes, norm_layer)
@@ -143,11 +183,24 @@ class VOModel(nn.Module):
     ``norm_layer`` replaces the encoder's GroupNorm (e.g. ``nn.BatchNorm2d``); the compression norm stays
     GroupNorm(1) as in the paper. ``action_embedding`` is a (num_actions, embedding_dim) float32 buffer: saved in the
     state dict, never trained.
+
+    ``config.derotate`` needs the ``camera`` the frames come from (its FOV, pitch and depth encoding) and the
+    ``motion`` whose ``turn_deg`` the turns were commanded with; ``VOModel.from_config(config)`` passes a full
+    Config's. The warp is a pair of non-persistent buffers, so state dicts are the same with and without it.
     """
 
-    def __init__(self, config: VOModelConfig, norm_layer: NormLayer | None = None) -> None:
+    def __init__(self, config: VOModelConfig, norm_layer: NormLayer | None = None, *,
+                 camera: CameraConfig | None = None, motion: MotionConfig | None = None) -> None:
         super().__init__()
         self.config = config
+        self.camera = camera
+        if config.derotate:
+            if camera is None or motion is None:
+                raise ValueError("a derotating VO model (VOModelConfig.derotate) needs the camera and motion configs")
+            grid, scale = derotation_grids(config.input_height, config.input_width, camera.hfov_deg,
+                                           camera.pitch_deg, motion.turn_deg)
+            self.register_buffer("derotation_grid", grid, persistent=False)
+            self.register_buffer("derotation_depth_scale", scale, persistent=False)
         self.encoder = build_encoder(config, norm_layer)
         self.feature_hw = feature_size(config.input_height, config.input_width)
         area = self.feature_hw[0] * self.feature_hw[1]
@@ -166,13 +219,47 @@ class VOModel(nn.Module):
             "action_embedding", torch.randn(config.num_actions, config.embedding_dim, generator=generator)
         )
 
+    @classmethod
+    def from_config(cls, config: Config, norm_layer: NormLayer | None = None) -> VOModel:
+        """``VOModel(config.vo)`` with the camera and motion a derotating model needs."""
+        return cls(config.vo, norm_layer, camera=config.camera, motion=config.motion)
+
+    def derotate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The pair with frame t+1 of each turn row warped into frame t's view (``derotation_grids``); forward
+        rows and the input tensor are left as they are. Depth (z-depth, normalized as the camera encodes it)
+        is rescaled to frame t's axis; invalid (0) and far-clipped (the maximum) readings keep their values."""
+        turns = torch.nonzero(action > 0).squeeze(1)
+        if turns.numel() == 0:
+            return pair
+        half = pair.shape[1] // 2
+        which = action[turns] - 1
+        warped = F.grid_sample(pair[turns, half:], self.derotation_grid[which], mode="bilinear",
+                               padding_mode="zeros", align_corners=False)
+        channels = pair_channels(self.config.modalities)
+        if "depth_t1" in channels:
+            c = channels.index("depth_t1") - half
+            depth = warped[:, c]
+            camera = self.camera
+            top = 1.0 if camera.normalize_depth else camera.max_depth_m
+            lo = camera.min_depth_m if camera.normalize_depth else 0.0
+            span = camera.max_depth_m - camera.min_depth_m if camera.normalize_depth else 1.0
+            metres = (lo + depth * span) * self.derotation_depth_scale[which]
+            rescaled = ((metres - lo) / span).clamp(0.0, top)
+            warped[:, c] = torch.where((depth <= 0.0) | (depth >= top), depth, rescaled)
+        out = pair.clone()
+        out[turns, half:] = warped
+        return out
+
     def forward(self, pair: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C, H, W) float32 pair, (B,) int64 action -> (B, 4) float32 (dx, dy, dz, dyaw)."""
-        x = torch.flatten(self.compression(self.encoder(pair)), 1)
         embedding = None
+        if action is None and (self.config.embedding != "none" or self.config.derotate):
+            need = "de-rotation" if self.config.derotate else f"embedding {self.config.embedding!r}"
+            raise ValueError(f"VO {need} needs the action of the pair")
+        if self.config.derotate:
+            pair = self.derotate(pair, action)
+        x = torch.flatten(self.compression(self.encoder(pair)), 1)
         if self.config.embedding != "none":
-            if action is None:
-                raise ValueError(f"VO embedding {self.config.embedding!r} needs the action of the pair")
             embedding = self.action_embedding[action]
         for i, fc in enumerate(self.fc):
             if i > 0:
@@ -198,6 +285,6 @@ def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> 
     a shipped weights-only copy)."""
     state = read_vo_checkpoint(path)
     config = checkpoint_config(state, path)
-    model = VOModel(config.vo)
+    model = VOModel.from_config(config)
     load_weights(model, state["model"], path, "VO model")
     return model.to(device).eval(), config

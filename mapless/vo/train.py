@@ -118,6 +118,11 @@ def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | 
     return save_weights_only(out, state, fp16)
 
 
+INIT_IGNORES = ("derotate",)
+"""``config.vo`` fields a run may change from its ``--init`` checkpoint: they change what the network sees, not
+its weights (a plain VO seeds a derotating fine-tune)."""
+
+
 def resume_ignores() -> list[str]:
     """Dotted config names a VO resume may change: the ``RESUMABLE_FIELDS`` of ``vo_train`` and ``OTHER_STAGES``."""
     return [f"vo_train.{name}" for name in RESUMABLE_FIELDS] + list(OTHER_STAGES)
@@ -202,12 +207,12 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
     state, init_state = resume_or_start(last_path, read_vo_checkpoint, config.to_dict(), resume_ignores(),
                                         resume=resume, init=init, init_section="vo", init_what="VO model",
-                                        error=CheckpointError)
+                                        error=CheckpointError, init_ignore=INIT_IGNORES)
     # Seeds: the global RNGs (model init, dropout, data code) and the augmentation generator get seed + rank;
     # shuffling (epoch_indices) uses tc.seed on every rank.
     seed_everything(tc.seed + info.rank)
     aug_rng = torch.Generator().manual_seed(tc.seed + info.rank)
-    model = VOModel(config.vo).to(info.device)
+    model = VOModel.from_config(config).to(info.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr)
     progress, pending_rng, lr_change = _Progress(), None, {}
     if init_state is not None:
