@@ -21,11 +21,11 @@ import numpy as np
 import torch
 
 from mapless.actions import MOVE_FORWARD
-from mapless.vo.augment import tta_predict
-from mapless.vo.batching import collate_pairs, split_pair
+from mapless.vo.batching import collate_pairs
 from mapless.vo.datasets import InMemoryPairs
 from mapless.vo.metrics import ACTION_NAMES
-from mapless.vo.model import load_vo_checkpoint, vo_action
+from mapless.vo.model import load_vo_checkpoint
+from mapless.vo.predict import predict_batch
 
 OUTPUTS = {"dx": 0, "dz": 2, "dyaw": 3}
 """Reported egomotion outputs and their columns (dy is 0 on a flat floor)."""
@@ -46,14 +46,10 @@ def predict(model: torch.nn.Module, data: InMemoryPairs, tta: bool, batch_size: 
     config = model.config
     collate = partial(collate_pairs, modalities=config.modalities, size=(config.input_height, config.input_width))
 
-    def model_fn(frames_t: torch.Tensor, frames_t1: torch.Tensor, env_action: torch.Tensor) -> torch.Tensor:
-        return model(torch.cat([frames_t, frames_t1], dim=1), vo_action(env_action))
-
     out = []
     for start in range(0, len(data), batch_size):
         pair, action, _ = collate([data[i] for i in range(start, min(start + batch_size, len(data)))])
-        out.append((tta_predict(model_fn, *split_pair(pair), action + MOVE_FORWARD) if tta
-                    else model(pair, action)).numpy())
+        out.append(predict_batch(model, pair, action, tta=tta).numpy())
     return np.concatenate(out).astype(np.float64)
 
 

@@ -406,6 +406,10 @@ def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
         assert torch.allclose(p, q, rtol=0, atol=2e-4)
     resumed = train(office, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False, max_steps=2)
     assert resumed["step"] == 2 and read_checkpoint(tmp_path / "b" / "last.pt")["init_families"] == ["apartment"]
+    derotating = replace(FAST, vo=replace(FAST.vo, derotate=True))  # changes no weight: may seed a fine-tune
+    summary = train(derotating, _pairs(16, seed=11), val_data, tmp_path / "d", epochs=1, progress=False,
+                    init=tmp_path / "a" / "last.pt", max_steps=1)
+    assert summary["step"] == 1 and load_vo_checkpoint(tmp_path / "d" / "last.pt")[0].config.derotate
     other = replace(FAST, vo=replace(FAST.vo, embedding="none"))
     with pytest.raises(CheckpointError, match="a/last.pt.*VO model differs"):
         train(other, _pairs(16, seed=11), val_data, tmp_path / "c", epochs=1, progress=False,

@@ -17,10 +17,8 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from mapless.actions import MOVE_FORWARD
-from mapless.vo.augment import tta_predict
-from mapless.vo.batching import collate_pairs, is_map_style, make_loader, split_pair
-from mapless.vo.model import vo_action
+from mapless.vo.batching import collate_pairs, is_map_style, make_loader
+from mapless.vo.predict import predict_batch
 
 ACTION_NAMES = ("forward", "left", "right")
 """Metric groups of the VO action indices 0, 1, 2 (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)."""
@@ -51,9 +49,6 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     collate = partial(collate_pairs, modalities=config.modalities, size=(config.input_height, config.input_width))
     loader = make_loader(data, batch_size, collate, num_workers, indices, seed=0)
 
-    def model_fn(frames_t: torch.Tensor, frames_t1: torch.Tensor, env_action: torch.Tensor) -> torch.Tensor:
-        return module(torch.cat([frames_t, frames_t1], dim=1), vo_action(env_action))
-
     # Per action: pairs, sum |translation err| (m), sum |yaw err| (rad), sum of (weighted) squared errors.
     sums = torch.zeros(config.num_actions, 4, dtype=torch.float64, device=device)
     was_training = module.training
@@ -65,10 +60,7 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
         for pair, action, egomotion in loader:
             bar.update(len(action))
             pair, action, egomotion = pair.to(device), action.to(device), egomotion.to(device)
-            if tta:
-                pred = tta_predict(model_fn, *split_pair(pair), action + MOVE_FORWARD)
-            else:
-                pred = module(pair, action)
+            pred = predict_batch(module, pair, action, tta=tta)
             err = (pred - egomotion).to(torch.float64)
             squared = err[:, :3].square().sum(1) + rotation_weight * err[:, 3].square()
             rows = torch.stack([torch.ones_like(err[:, 0]), err[:, :3].abs().sum(1), err[:, 3].abs(), squared], dim=1)

@@ -1,0 +1,135 @@
+"""VO de-rotation (``VOModelConfig.derotate``): the warp against analytic rays and against rendered turns, forward
+rows untouched, Flip equivariance (so test-time ensembling stays consistent), checkpoints unchanged."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from mapless.config import CPU, MotionConfig, config_from_dict
+from mapless.scenes.shapes import Material, box, prism, quad, with_textures
+from mapless.sim.renderer import Renderer
+from mapless.sim.sensor_noise import clip_and_normalize_depth
+from mapless.vo.augment import flip
+from mapless.vo.model import VOModel, derotation_grids, stack_pair
+
+CAMERA = CPU.camera
+DEROTATING = replace(CPU, vo=replace(CPU.vo, derotate=True))
+GREY = Material(-1, (0.6, 0.6, 0.6))
+START = np.array([0.3, 0.0, 0.5, 0.2])
+
+
+def test_grids_match_analytic_rays_without_pitch():
+    """Camera level: the centre ray of frame t after a left turn by a lies tan(a) / tan(hfov/2) right of frame t+1's
+    centre at z-depth cos(a) (scale 1 / cos a); the right turn mirrors it; a ray turned out of view samples zeros."""
+    grid, scale = derotation_grids(9, 9, 70.0, 0.0, 30.0)
+    a, half = math.radians(30.0), math.radians(35.0)
+    assert grid.shape == (2, 9, 9, 2) and scale.shape == (2, 9, 9)
+    np.testing.assert_allclose(grid[0, 4, 4].numpy(), [math.tan(a) / math.tan(half), 0.0], atol=1e-6)
+    np.testing.assert_allclose(grid[1, 4, 4].numpy(), [-math.tan(a) / math.tan(half), 0.0], atol=1e-6)
+    np.testing.assert_allclose(scale[:, 4, 4].numpy(), [1 / math.cos(a)] * 2, rtol=1e-6)
+    # Right edge column after a left turn: 35 deg + 30 deg off frame t+1's axis, beyond its 35 deg half-view.
+    assert (grid[0, :, -1, 0] > 1.0).all() and (grid[0, :, 0, 0].abs() < 1.0).all()
+    # No turn: the identity grid (pixel centres in align_corners=False coordinates), scale 1.
+    still, ones = derotation_grids(9, 16, 70.0, -20.0, 0.0)
+    cols = (2 * torch.arange(16) + 1) / 16 - 1
+    rows = (2 * torch.arange(9) + 1) / 9 - 1
+    torch.testing.assert_close(still[0, ..., 0], cols.expand(9, 16), atol=1e-6, rtol=0)
+    torch.testing.assert_close(still[0, ..., 1], rows[:, None].expand(9, 16), atol=1e-6, rtol=0)
+    torch.testing.assert_close(ones, torch.ones(2, 9, 16), atol=1e-6, rtol=0)
+
+
+def _room():
+    """A walled room with boxes and a pillar around START (textures off: grey shaded by the light)."""
+    def wall(a, b):
+        (x0, z0), (x1, z1) = a, b
+        return quad(np.array([(x0, 0, z0), (x1, 0, z1), (x1, 2.6, z1), (x0, 2.6, z0)]), GREY)
+    x0, x1, z0, z1 = -2.5, 3.0, -4.0, 2.0
+    floor = quad(np.array([(-40, 0, 40), (40, 0, 40), (40, 0, -40), (-40, 0, -40)]), GREY)
+    parts = [floor, wall((x0, z1), (x0, z0)), wall((x1, z0), (x1, z1)), wall((x0, z0), (x1, z0)),
+             wall((x1, z1), (x0, z1)), box(np.array([0.5, 0.0, -2.5]), np.array([1.1, 0.9, -1.9]), GREY),
+             box(np.array([-1.2, 0.0, -2.2]), np.array([-0.7, 1.2, -1.7]), GREY),
+             prism(np.array([0.1, -3.3]), 0.35, 0.0, 1.5, 4, GREY)]
+    return with_textures(parts, np.zeros((0, 1, 1, 3), np.uint8))
+
+
+@pytest.fixture(scope="module")
+def turn_pairs():
+    """Noise-free frames at START and after an exact 30 deg turn left (action 1) and right (action 2)."""
+    renderer = Renderer(CAMERA)
+    renderer.set_scene(_room())
+
+    def obs(pose):
+        rgb, depth = renderer.render_clean(pose)
+        depth = clip_and_normalize_depth(depth, CAMERA.min_depth_m, CAMERA.max_depth_m, CAMERA.normalize_depth)
+        return {"rgb": rgb[None], "depth": depth.reshape(1, CAMERA.height, CAMERA.width, 1)}
+
+    pairs = {}
+    for action, sign in ((1, 1.0), (2, -1.0)):
+        turned = START + np.array([0.0, 0.0, 0.0, sign * math.radians(30.0)])
+        pairs[action] = stack_pair(obs(START), obs(turned), "rgbd")
+    renderer.release()
+    return pairs
+
+
+@pytest.mark.parametrize("action", [1, 2])
+def test_derotated_turn_frame_matches_the_frame_before(turn_pairs, action):
+    """A pure 30 deg turn de-rotated: frame t+1 equals frame t where both see the scene (RGB and z-depth), to a
+    small fraction of the raw pair's difference; without the z-depth rescaling depth would be off by far more."""
+    model = VOModel.from_config(DEROTATING)
+    pair = turn_pairs[action]
+    before = pair.clone()
+    out = model.derotate(pair, torch.tensor([action]))
+    torch.testing.assert_close(pair, before, rtol=0, atol=0)  # the input is not modified
+    torch.testing.assert_close(out[:, :4], pair[:, :4], rtol=0, atol=0)  # frame t as it was
+    inside = (model.derotation_grid[action - 1].abs() < 0.95).all(-1)
+    assert 0.45 < inside.float().mean() < 0.65  # 40 of 70 deg of the view overlap
+    for t, t1 in ((slice(0, 3), slice(4, 7)), (slice(3, 4), slice(7, 8))):
+        warped = (out[0, t1] - pair[0, t]).abs().mean(0)[inside].mean()
+        raw = (pair[0, t1] - pair[0, t]).abs().mean(0)[inside].mean()
+        assert warped < 0.1 * raw
+    depth_error = (out[0, 7] - pair[0, 3]).abs()[inside].mean()
+    model.derotation_depth_scale.fill_(1.0)
+    unscaled = (model.derotate(pair, torch.tensor([action]))[0, 7] - pair[0, 3]).abs()[inside].mean()
+    assert depth_error < 0.1 * unscaled
+
+
+def test_forward_rows_untouched_and_flip_equivariant():
+    model = VOModel.from_config(DEROTATING).eval()
+    g = torch.Generator().manual_seed(0)
+    pair = torch.rand(6, 8, CAMERA.height, CAMERA.width, generator=g)
+    forward = torch.zeros(6, dtype=torch.int64)
+    assert model.derotate(pair, forward) is pair
+    action = torch.tensor([0, 1, 2, 1, 0, 2])
+    out = model.derotate(pair, action)
+    torch.testing.assert_close(out[action == 0], pair[action == 0], rtol=0, atol=0)
+    assert not torch.allclose(out[action > 0, 4:], pair[action > 0, 4:])
+    # Flip (mirror the frames, exchange left and right) commutes with de-rotation: test-time ensembling and the
+    # Flip augmentation see the de-rotated mirror image of the de-rotated pair.
+    mirrored = flip(pair[:, :4], pair[:, 4:], action + 1)
+    derotated_mirror = model.derotate(torch.cat([mirrored.frames_t, mirrored.frames_t1], 1), mirrored.action - 1)
+    torch.testing.assert_close(derotated_mirror, out.flip(-1), rtol=0, atol=1e-4)  # float32 grids
+    with torch.no_grad():
+        plain = VOModel(CPU.vo).eval()
+        plain.load_state_dict(model.state_dict())
+        torch.testing.assert_close(model(pair[action == 0], action[action == 0]),
+                                   plain(pair[action == 0], action[action == 0]))
+        assert not torch.allclose(model(pair, action), plain(pair, action))
+
+
+def test_state_dict_config_and_errors():
+    """The warp is not saved (plain and derotating checkpoints share their weights); the config round-trips;
+    a derotating model without the camera is one clear error, as is a missing action."""
+    assert VOModel.from_config(DEROTATING).state_dict().keys() == VOModel(CPU.vo).state_dict().keys()
+    assert config_from_dict(DEROTATING.to_dict()).vo.derotate and not config_from_dict(CPU.to_dict()).vo.derotate
+    with pytest.raises(ValueError, match="needs the camera and motion"):
+        VOModel(DEROTATING.vo)
+    model = VOModel(DEROTATING.vo, camera=CAMERA, motion=MotionConfig(turn_deg=15.0))
+    assert model.derotation_grid[0, 45, 80, 0] < VOModel.from_config(DEROTATING).derotation_grid[0, 45, 80, 0]
+    with pytest.raises(ValueError, match="de-rotation needs the action"):
+        replace_embedding = VOModel(replace(DEROTATING.vo, embedding="none"), camera=CAMERA, motion=DEROTATING.motion)
+        replace_embedding(torch.zeros(1, 8, CAMERA.height, CAMERA.width))
