@@ -259,9 +259,10 @@ class VOModelConfig:
     derotate: bool = False
     """De-rotate frame t+1 of a turn pair by the turn's commanded yaw (``MotionConfig.turn_deg``) before the
     encoder, so a turn pair differs only by its actuation noise, as a forward pair does (a depth-free homography
-    of the camera's pure rotation; ``mapless.vo.model.derotation_grids``). Not in the paper (off in both presets
-    until a checkpoint trained with it ships): its early fusion must otherwise match content shifted by 30 deg of
-    a 70 deg view. Changes no weight, so a plain checkpoint can seed a derotating fine-tune (``vo train --init``)."""
+    of the camera's pure rotation; ``mapless.vo.model.derotation_grids``). Not in the paper, so off in the presets
+    (``vo train --derotate`` turns it on; the shipped cpu VO checkpoint was trained with it, and a checkpoint's own
+    config decides when it is loaded): without it the early fusion must match content shifted by 30 deg of a 70 deg
+    view. Changes no weight, so a plain checkpoint can seed a derotating fine-tune (``vo train --init``)."""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("resnet18", "resnet50", "tiny"):
@@ -619,16 +620,17 @@ class OdometryConfig:
     quadrature to the action-mean prior's (the actuation noise alone does not expect it) and to the gate of the
     fused odometry (the learned VO's covariance, which holds its errors on collisions, stays its MAP prior)."""
     learned_covariance: tuple[tuple[float, ...], ...] = (
-        (0.000406, 1.41e-05, 0.000101, 1.41e-05, 0.000265, 1.45e-06, 0.000101, 1.45e-06, 9.39e-05),
-        (0.00089, -3.65e-06, 0.000384, -3.65e-06, 0.000237, -6.03e-05, 0.000384, -6.03e-05, 0.000479),
-        (0.000873, -4.17e-06, 0.000382, -4.17e-06, 0.000234, 3.63e-05, 0.000382, 3.63e-05, 0.00046),
+        (0.000415, 9.91e-06, 0.000104, 9.91e-06, 0.000261, 1.62e-06, 0.000104, 1.62e-06, 9.08e-05),
+        (0.000829, -1.27e-06, 0.000307, -1.27e-06, 0.000233, -3.08e-05, 0.000307, -3.08e-05, 0.000237),
+        (0.000831, 3.26e-06, 0.00028, 3.26e-06, 0.00023, 2.04e-05, 0.00028, 2.04e-05, 0.000255),
     )
     """Error second moment E[e e^T] of the learned VO with TTA (the shipped cpu checkpoint) over (dx, dz, dyaw),
     m^2 / m rad / rad^2, per VO action (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT), each 3x3 row-major: the fused
     odometry's prior covariance. Measured on 3,000 train pairs collected with seed 1 (train houses, pairs the VO
     did not train on: ``mapless vo collect --split train --pairs 3000 --seed 1``) as the ``second_moment`` of
-    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 2.0 / 1.6 cm / 0.97 crad forward,
-    3.0 / 1.5 cm / 2.2 crad per turn (the VO shipped before it: 2.2 / 1.8 / 1.1 and 3.0 / 1.5 / 2.3)."""
+    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 2.0 / 1.6 cm / 0.95 crad forward,
+    2.9 / 1.5 cm / 1.6 crad per turn (the de-rotating VO; the one shipped before it: 2.0 / 1.6 / 0.97 and 3.0 / 1.5
+    / 2.2)."""
 
     def __post_init__(self) -> None:
         if self.calibration_layout not in (None, "v0.1.7", "80x80x5"):
