@@ -21,42 +21,19 @@ from mapless.odometry.calibration import DepthCalibration
 from mapless.odometry.cloud import block_depth, frame_cloud
 from mapless.odometry.geometric import FusedOdometry, GeometricOdometry, action_prior
 from mapless.odometry.interface import OdometryEstimate
-from mapless.scenes.shapes import Material, box, prism, quad, with_textures
+from mapless.scenes.shapes import with_textures
 from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mapless.sim.actuation_noise import sample_egomotion
 from mapless.sim.renderer import Renderer
 from mapless.sim.sensor_noise import clip_and_normalize_depth
 from mapless.plain import config_differences
 from mapless.vo.train import resume_ignores
+from rendered_rooms import NO_TEXTURES, START, floor, room, wall
 
 CAMERA = CPU.camera
-GREY = Material(-1, (0.6, 0.6, 0.6))
-NO_TEXTURES = np.zeros((0, 1, 1, 3), np.uint8)
-START = np.array([0.3, 0.0, 0.5, 0.2])
 IDENTITY = DepthCalibration.identity()
 CLEAN = replace(CPU, sensor_noise=SensorNoiseConfig(rgb_intensity=0.0, redwood_enabled=False))
 """The config of noise-free frames: no Redwood model, so the points' noise model is only ``point_sd_m``."""
-
-
-def _wall(a, b, height=2.6):
-    """Vertical quad from floor point a = (x, z) to b, visible from its left side going a -> b seen from above."""
-    (x0, z0), (x1, z1) = a, b
-    return quad(np.array([(x0, 0, z0), (x1, 0, z1), (x1, height, z1), (x0, height, z0)]), GREY)
-
-
-def _floor(half=40.0):
-    return quad(np.array([(-half, 0, half), (half, 0, half), (half, 0, -half), (-half, 0, -half)]), GREY)
-
-
-def _room():
-    """A 5.5 x 6 m room with two boxes and a diamond pillar (faces at 45 deg): from START every planar direction is
-    constrained in both frames of every test motion."""
-    x0, x1, z0, z1 = -2.5, 3.0, -4.0, 2.0
-    parts = [_floor(), _wall((x0, z1), (x0, z0)), _wall((x1, z0), (x1, z1)), _wall((x0, z0), (x1, z0)),
-             _wall((x1, z1), (x0, z1)), box(np.array([0.5, 0.0, -2.5]), np.array([1.1, 0.9, -1.9]), GREY),
-             box(np.array([-1.2, 0.0, -2.2]), np.array([-0.7, 1.2, -1.7]), GREY),
-             prism(np.array([0.1, -3.3]), 0.35, 0.0, 1.5, 4, GREY)]
-    return with_textures(parts, NO_TEXTURES)
 
 
 def _flat_wall():
@@ -64,7 +41,7 @@ def _flat_wall():
     forward = np.array([-math.sin(START[3]), -math.cos(START[3])])
     right = np.array([math.cos(START[3]), -math.sin(START[3])])
     centre = START[[0, 2]] + 3.0 * forward
-    return with_textures([_floor(), _wall(centre - 20 * right, centre + 20 * right)], NO_TEXTURES)
+    return with_textures([floor(), wall(centre - 20 * right, centre + 20 * right)], NO_TEXTURES)
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +89,7 @@ def test_noise_free_room_is_recovered_exactly(clean_renderer, action, motion):
     """Started 3 cm and 1.5 deg off under a broad prior (10 cm, 6 deg), the ICP lands within 1.5 mm and 0.02 deg;
     the geometric odometry (action-mean prior, up to 4 cm and 2 deg off, whose 3 cm sideways sd for turns the room
     constrains less well) within 5 mm and 0.1 deg."""
-    before, after = _pair(clean_renderer, _room(), motion)
+    before, after = _pair(clean_renderer, room(), motion)
     start = motion + np.array([0.03, 0.0, -0.03, math.radians(1.5)])
     broad = FusedOdometry(_FixedPrior(start, np.diag([0.1**2, 0.1**2, 0.1**2])), CLEAN, IDENTITY)
     est = broad.estimate(before, after, action)
@@ -155,7 +132,7 @@ def test_collision_comes_out_as_no_or_truncated_motion(clean_renderer, moved_m, 
     no other uncertainty than the collision allowance, under noiseless actuation); the depth says what happened."""
     config = replace(CLEAN, actuation=replace(CLEAN.actuation, multiplier=actuation_multiplier))
     motion = np.array([0.0, 0.0, -moved_m, 0.0])
-    before, after = _pair(clean_renderer, _room(), motion)
+    before, after = _pair(clean_renderer, room(), motion)
     est = GeometricOdometry(config, IDENTITY).estimate(before, after, MOVE_FORWARD)
     assert est.status == "icp"
     np.testing.assert_allclose(est.motion, motion, atol=2e-3)
@@ -167,7 +144,7 @@ def test_noisy_collision_pair_is_about_zero():
     0.1 deg of no motion."""
     noise = SensorNoiseConfig(rgb_intensity=0.0)
     renderer = Renderer(CAMERA, noise)
-    renderer.set_scene(_room())
+    renderer.set_scene(room())
     frames = [{"depth": renderer.render(START, seed)[1][..., None]} for seed in (1, 2)]
     renderer.release()
     prior = _FixedPrior([0.0, 0.0, -0.25, 0.0], np.diag([0.03**2, 0.03**2, 0.02**2]))
@@ -181,7 +158,7 @@ def test_a_far_off_prior_does_not_jump(clean_renderer):
     wrong matches: whatever the ICP finds, the estimate never leaves the gate (8 prior sds, the forward step's
     collision allowance included)."""
     action, motion = MOTIONS[0]
-    before, after = _pair(clean_renderer, _room(), motion)
+    before, after = _pair(clean_renderer, room(), motion)
     near = motion + np.array([0.08, 0.0, -0.06, math.radians(3.0)])
     est = FusedOdometry(_FixedPrior(near, np.diag([0.05**2, 0.05**2, 0.03**2])), CLEAN, IDENTITY).estimate(
         before, after, action)
@@ -201,7 +178,7 @@ def test_a_confident_prior_far_from_the_depth_is_gated(clean_renderer):
     """A prior 15 cm off with 1 cm sd: the depth moves the estimate over 10 sd away, beyond the gate (8), so the
     prior comes back as it was (status 'prior:gate'); the same prior with 5 cm sd is corrected."""
     action, motion = MOTIONS[0]
-    before, after = _pair(clean_renderer, _room(), motion)
+    before, after = _pair(clean_renderer, room(), motion)
     prior_motion = motion + np.array([0.15, 0.0, 0.0, 0.0])
     tight = FusedOdometry(_FixedPrior(prior_motion, np.eye(3) * 0.01**2), CLEAN, IDENTITY)
     est = tight.estimate(before, after, action)
@@ -215,7 +192,7 @@ def test_unusable_priors(clean_renderer):
     """A prior that is NaN gives way to the action prior; one with zero covariance (certain) is kept; one without
     covariance gets the actuation noise's and is corrected."""
     action, motion = MOTIONS[0]
-    before, after = _pair(clean_renderer, _room(), motion)
+    before, after = _pair(clean_renderer, room(), motion)
     nan = FusedOdometry(_FixedPrior(np.full(4, np.nan), np.eye(3)), CLEAN, IDENTITY).estimate(before, after, action)
     assert nan.status == "action:icp"
     np.testing.assert_allclose(nan.motion, motion, atol=2e-3)
@@ -245,8 +222,8 @@ def test_frames_without_walls_fall_back_to_the_prior(clean_renderer):
     """All-invalid depth (a wall nearer than the minimum depth reads 0), all beyond range, NaN, and a view of the
     bare floor: the action prior (geometric) or the given prior (fused), finite, status 'prior:few_points'."""
     shape = (CAMERA.height, CAMERA.width, 1)
-    floor_only = _noise_free_obs(clean_renderer, with_textures([_floor()], NO_TEXTURES), START)
-    good = _noise_free_obs(clean_renderer, _room(), START)
+    floor_only = _noise_free_obs(clean_renderer, with_textures([floor()], NO_TEXTURES), START)
+    good = _noise_free_obs(clean_renderer, room(), START)
     frames = [np.zeros(shape, np.float32), np.ones(shape, np.float32), np.full(shape, np.nan, np.float32),
               floor_only["depth"]]
     prior_motion = np.array([0.01, 0.0, -0.2, 0.01])
@@ -295,7 +272,7 @@ def test_cloud_points_lie_on_the_walls(clean_renderer):
     """Noise-free room: every kept point is within 1 mm of a wall, box or pillar face; its normal is that face's to
     within 2.6 deg for 90 % of the points and within 30 deg for 95 % (normals are fitted over 3 x 3 blocks: points
     next to a corner see some of the other face, and the planarity test, at 1.5 x the 1 cm point sd, keeps some)."""
-    obs = _noise_free_obs(clean_renderer, _room(), np.array([0.0, 0.0, 0.0, 0.0]))
+    obs = _noise_free_obs(clean_renderer, room(), np.array([0.0, 0.0, 0.0, 0.0]))
     cloud = frame_cloud(obs["depth"], CAMERA, CLEAN.sensor_noise, IDENTITY, CLEAN.odometry)
     assert len(cloud) > 500
     root = math.sqrt(0.5)

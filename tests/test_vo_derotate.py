@@ -11,16 +11,14 @@ import pytest
 import torch
 
 from mapless.config import CPU, MotionConfig, config_from_dict
-from mapless.scenes.shapes import Material, box, prism, quad, with_textures
 from mapless.sim.renderer import Renderer
 from mapless.sim.sensor_noise import clip_and_normalize_depth
 from mapless.vo.augment import flip
 from mapless.vo.model import VOModel, derotation_grids, stack_pair
+from rendered_rooms import START, room
 
 CAMERA = CPU.camera
 DEROTATING = replace(CPU, vo=replace(CPU.vo, derotate=True))
-GREY = Material(-1, (0.6, 0.6, 0.6))
-START = np.array([0.3, 0.0, 0.5, 0.2])
 
 
 def test_grids_match_analytic_rays_without_pitch():
@@ -43,25 +41,11 @@ def test_grids_match_analytic_rays_without_pitch():
     torch.testing.assert_close(ones, torch.ones(2, 9, 16), atol=1e-6, rtol=0)
 
 
-def _room():
-    """A walled room with boxes and a pillar around START (textures off: grey shaded by the light)."""
-    def wall(a, b):
-        (x0, z0), (x1, z1) = a, b
-        return quad(np.array([(x0, 0, z0), (x1, 0, z1), (x1, 2.6, z1), (x0, 2.6, z0)]), GREY)
-    x0, x1, z0, z1 = -2.5, 3.0, -4.0, 2.0
-    floor = quad(np.array([(-40, 0, 40), (40, 0, 40), (40, 0, -40), (-40, 0, -40)]), GREY)
-    parts = [floor, wall((x0, z1), (x0, z0)), wall((x1, z0), (x1, z1)), wall((x0, z0), (x1, z0)),
-             wall((x1, z1), (x0, z1)), box(np.array([0.5, 0.0, -2.5]), np.array([1.1, 0.9, -1.9]), GREY),
-             box(np.array([-1.2, 0.0, -2.2]), np.array([-0.7, 1.2, -1.7]), GREY),
-             prism(np.array([0.1, -3.3]), 0.35, 0.0, 1.5, 4, GREY)]
-    return with_textures(parts, np.zeros((0, 1, 1, 3), np.uint8))
-
-
 @pytest.fixture(scope="module")
 def turn_pairs():
     """Noise-free frames at START and after an exact 30 deg turn left (action 1) and right (action 2)."""
     renderer = Renderer(CAMERA)
-    renderer.set_scene(_room())
+    renderer.set_scene(room())
 
     def obs(pose):
         rgb, depth = renderer.render_clean(pose)
