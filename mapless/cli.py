@@ -633,6 +633,9 @@ COMMANDS = [
                    "in this process)", type=non_negative_int),
         config_arg("--derotate", "vo.derotate", "de-rotate frame t+1 of turn pairs by the commanded yaw before the "
                    "encoder (beyond the paper; may differ from --init's)", action="store_const", const=True),
+        config_arg("--compensate-forward", "vo.compensate_forward", "re-project frame t of forward pairs into frame "
+                   "t+1's view by the commanded step through its depth (beyond the paper; may differ from --init's)",
+                   action="store_const", const=True),
         config_arg("--rotation-weight", "vo_train.rotation_weight", "weight of the dyaw term in the MSE (default: "
                    "1, the paper's plain MSE)", type=positive_float),
         config_arg("--seed", "vo_train.seed", "training seed (default: 0)", type=non_negative_int),

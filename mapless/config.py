@@ -263,6 +263,11 @@ class VOModelConfig:
     (``vo train --derotate`` turns it on; the shipped cpu VO checkpoint was trained with it, and a checkpoint's own
     config decides when it is loaded): without it the early fusion must match content shifted by 30 deg of a 70 deg
     view. Changes no weight, so a plain checkpoint can seed a derotating fine-tune (``vo train --init``)."""
+    compensate_forward: bool = False
+    """Re-project frame t of a forward pair into frame t+1's view by the commanded ``MotionConfig.forward_m``
+    through frame t+1's depth before the encoder (``mapless.vo.model.VOModel.compensate``), so a forward pair, too,
+    differs only by its actuation noise (and occlusions). Needs a depth channel. Not in the paper, off in the
+    presets (``vo train --compensate-forward``); changes no weight, like ``derotate``."""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("resnet18", "resnet50", "tiny"):
@@ -281,6 +286,8 @@ class VOModelConfig:
             raise ValueError(f"VO dropout {self.dropout} outside [0, 1)")
         if self.compression_channels is not None and self.compression_channels < 1:
             raise ValueError(f"VO compression_channels={self.compression_channels} must be >= 1 or None")
+        if self.compensate_forward and self.modalities == "rgb":
+            raise ValueError("VO compensate_forward needs depth (modalities 'rgbd' or 'depth'), got 'rgb'")
 
     @property
     def in_channels(self) -> int:

@@ -1,5 +1,6 @@
-"""VO de-rotation (``VOModelConfig.derotate``): the warp against analytic rays and against rendered turns, forward
-rows untouched, Flip equivariance (so test-time ensembling stays consistent), checkpoints unchanged."""
+"""VO de-rotation (``VOModelConfig.derotate``) and forward compensation (``VOModelConfig.compensate_forward``): the
+warps against analytic rays and against rendered steps, the other action's rows untouched, Flip equivariance (so
+test-time ensembling stays consistent), checkpoints unchanged."""
 
 from __future__ import annotations
 
@@ -9,16 +10,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from rendered_rooms import START, room
 
-from mapless.config import CPU, MotionConfig, config_from_dict
+from mapless.config import CPU, MotionConfig, VOModelConfig, config_from_dict
+from mapless.geometry import forward_vector, right_vector
 from mapless.sim.renderer import Renderer
 from mapless.sim.sensor_noise import clip_and_normalize_depth
 from mapless.vo.augment import flip
-from mapless.vo.model import VOModel, derotation_grids, stack_pair
-from rendered_rooms import START, room
+from mapless.vo.model import VOModel, derotation_grids, forward_offset, stack_pair
 
 CAMERA = CPU.camera
 DEROTATING = replace(CPU, vo=replace(CPU.vo, derotate=True))
+COMPENSATING = replace(CPU, vo=replace(CPU.vo, compensate_forward=True))
 
 
 def test_grids_match_analytic_rays_without_pitch():
@@ -117,3 +120,110 @@ def test_state_dict_config_and_errors():
     with pytest.raises(ValueError, match="de-rotation needs the action"):
         replace_embedding = VOModel(replace(DEROTATING.vo, embedding="none"), camera=CAMERA, motion=DEROTATING.motion)
         replace_embedding(torch.zeros(1, 8, CAMERA.height, CAMERA.width))
+
+
+def test_forward_offset_and_grid_against_analytic_rays():
+    """Level camera: frame t+1's centre is forward_m further along -z; a plane at z-depth D in frame t+1 is seen by
+    frame t at D + forward_m, so every ray's grid position shrinks towards the centre by D / (D + forward_m)."""
+    np.testing.assert_allclose(forward_offset(0.0, 0.25), [0.0, 0.0, -0.25], atol=1e-12)
+    a = math.radians(-20.0)
+    np.testing.assert_allclose(forward_offset(-20.0, 0.25), [0.0, -0.25 * math.sin(a), -0.25 * math.cos(a)],
+                               atol=1e-12)
+    camera = replace(CAMERA, pitch_deg=0.0)
+    config = replace(CPU.vo, compensate_forward=True)
+    model = VOModel(config, camera=camera, motion=CPU.motion)
+    h, w = config.input_height, config.input_width
+    depth_m = 2.0
+    pair = torch.zeros(1, 8, h, w)
+    pair[:, 7] = (depth_m - camera.min_depth_m) / (camera.max_depth_m - camera.min_depth_m)
+    cols = torch.arange(w, dtype=torch.float32)
+    pair[:, 0] = ((cols + 0.5) / w)[None, :].expand(h, w)  # frame t's red channel: its normalized column
+    pair[:, 3] = (2.5 - camera.min_depth_m) / (camera.max_depth_m - camera.min_depth_m)
+    out = model.compensate(pair, torch.tensor([0]))
+    # Frame t sampled where frame t+1's column appears: x_t = x_t1 * D / (D + f), in [0, 1] units u = (x + 1) / 2.
+    x_t1 = (2 * cols + 1) / w - 1
+    expect = (x_t1 * depth_m / (depth_m + 0.25) + 1) / 2
+    inner = slice(2, w - 2)  # bilinear sampling is exact for a linear ramp away from the border
+    torch.testing.assert_close(out[0, 0, h // 2, inner], expect[inner], atol=1e-5, rtol=0)
+    # Frame t's 2.5 m is re-expressed on frame t+1's axis: 2.25 m.
+    centre = out[0, 3, h // 2 - 2 : h // 2 + 2, w // 2 - 2 : w // 2 + 2]
+    metres = camera.min_depth_m + centre * (camera.max_depth_m - camera.min_depth_m)
+    torch.testing.assert_close(metres, torch.full_like(metres, 2.25), atol=1e-4, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def forward_pairs():
+    """Noise-free frames at START and after an exact forward step, and after one with 5 cm of slip to the right."""
+    renderer = Renderer(CAMERA)
+    renderer.set_scene(room())
+
+    def obs(pose):
+        rgb, depth = renderer.render_clean(pose)
+        depth = clip_and_normalize_depth(depth, CAMERA.min_depth_m, CAMERA.max_depth_m, CAMERA.normalize_depth)
+        return {"rgb": rgb[None], "depth": depth.reshape(1, CAMERA.height, CAMERA.width, 1)}
+
+    step = forward_vector(START[3]) * CPU.motion.forward_m
+    exact = START + np.array([step[0], 0.0, step[2], 0.0])
+    slip = right_vector(START[3]) * 0.05
+    slipped = exact + np.array([slip[0], 0.0, slip[2], 0.0])
+    pairs = {name: stack_pair(obs(START), obs(pose), "rgbd") for name, pose in (("exact", exact), ("slip", slipped))}
+    renderer.release()
+    return pairs
+
+
+def test_compensated_forward_frame_matches_the_frame_after(forward_pairs):
+    """An exact forward step compensated: frame t re-projected equals frame t+1 (RGB and z-depth) to a fraction of
+    the raw pair's difference, and the depth re-expression is needed; 5 cm of slip stays visible."""
+    model = VOModel.from_config(COMPENSATING)
+    pair = forward_pairs["exact"]
+    before = pair.clone()
+    out = model.compensate(pair, torch.tensor([0]))
+    torch.testing.assert_close(pair, before, rtol=0, atol=0)
+    torch.testing.assert_close(out[:, 4:], pair[:, 4:], rtol=0, atol=0)  # frame t+1 as it was
+
+    def error(frames, t, t1):
+        return (frames[0, t1] - frames[0, t]).abs().mean().item()
+
+    rgb, depth = (slice(0, 3), slice(4, 7)), (slice(3, 4), slice(7, 8))
+    assert error(out, *rgb) < 0.25 * error(pair, *rgb)
+    assert error(out, *depth) < 0.1 * error(pair, *depth)
+    # Frame t's depth as sampled, not re-expressed on frame t+1's axis: forward_m cos(pitch) too far.
+    span = CAMERA.max_depth_m - CAMERA.min_depth_m
+    valid = (out[0, 3] > 0) & (out[0, 3] < 1)
+    sampled = out[0, 3] - model.forward_offset[2].item() / span
+    assert error(out, *depth) < 0.2 * (sampled - pair[0, 7]).abs()[valid].mean().item()
+    slipped = forward_pairs["slip"]
+    assert error(model.compensate(slipped, torch.tensor([0])), *depth) > 3 * error(out, *depth)
+
+
+def test_turn_rows_untouched_by_compensation_and_flip_equivariant():
+    model = VOModel.from_config(COMPENSATING).eval()
+    g = torch.Generator().manual_seed(1)
+    pair = torch.rand(6, 8, CAMERA.height, CAMERA.width, generator=g)
+    turns = torch.tensor([1, 2, 1, 1, 2, 2])
+    assert model.compensate(pair, turns) is pair
+    action = torch.tensor([0, 1, 2, 1, 0, 2])
+    out = model.compensate(pair, action)
+    torch.testing.assert_close(out[action > 0], pair[action > 0], rtol=0, atol=0)
+    assert not torch.allclose(out[action == 0, :4], pair[action == 0, :4])
+    mirrored = flip(pair[:, :4], pair[:, 4:], action + 1)
+    compensated_mirror = model.compensate(torch.cat([mirrored.frames_t, mirrored.frames_t1], 1), mirrored.action - 1)
+    torch.testing.assert_close(compensated_mirror, out.flip(-1), rtol=0, atol=1e-4)
+    both = VOModel.from_config(replace(CPU, vo=replace(CPU.vo, derotate=True, compensate_forward=True))).eval()
+    assert both.state_dict().keys() == VOModel(CPU.vo).state_dict().keys()
+    with torch.no_grad():
+        both.load_state_dict(model.state_dict())
+        derotating = VOModel.from_config(DEROTATING).eval()
+        derotating.load_state_dict(model.state_dict())
+        torch.testing.assert_close(both(pair[action == 0], action[action == 0]),
+                                   model(pair[action == 0], action[action == 0]))
+        torch.testing.assert_close(both(pair[action > 0], action[action > 0]),
+                                   derotating(pair[action > 0], action[action > 0]))
+
+
+def test_compensation_config_errors():
+    assert config_from_dict(COMPENSATING.to_dict()).vo.compensate_forward
+    with pytest.raises(ValueError, match="compensate_forward needs the camera and motion"):
+        VOModel(COMPENSATING.vo)
+    with pytest.raises(ValueError, match="compensate_forward needs depth"):
+        VOModelConfig(modalities="rgb", compensate_forward=True)

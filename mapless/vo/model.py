@@ -17,6 +17,9 @@ De-rotation (``VOModelConfig.derotate``, beyond the paper): before the encoder, 
 into frame t's view by the turn's commanded yaw (``derotation_grids``: the camera's pure rotation, a homography
 that needs no depth), so what is left for the network is the actuation noise, as in a forward pair. It runs inside
 ``forward``, so training, test-time ensembling and the agent see the same input; forward rows are not touched.
+Forward compensation (``VOModelConfig.compensate_forward``, beyond the paper) does the same for forward steps with
+depth: frame t of a forward pair is re-projected into frame t+1's view by the commanded ``forward_m`` through frame
+t+1's depth (``forward_offset``, ``VOModel.compensate``); turn rows are not touched.
 
 Output: (B, 4) float32 ``(dx, dy, dz, dyaw)``, the pose after the step in the agent frame before it (metres,
 radians), the convention of ``mapless/geometry.py`` (x right, y up, z backward, yaw left-positive).
@@ -168,6 +171,16 @@ def derotation_grids(
     return (torch.from_numpy(np.stack(grids)).float(), torch.from_numpy(np.stack(scales)).float())
 
 
+def forward_offset(pitch_deg: float, forward_m: float) -> np.ndarray:
+    """(3,) float64: frame t+1's camera centre in frame t's camera coordinates after a commanded forward step of
+    ``forward_m`` (the agent moves along its -z; the camera, pitched by ``pitch_deg`` about x and on the agent's
+    vertical axis, translates by ``P^T (0, 0, -forward_m)`` with P the pitch rotation and keeps its orientation).
+
+    A point at ``Y`` in frame t+1's camera coordinates is at ``Y + offset`` in frame t's, so its z-depth there is
+    the z-depth in frame t+1 minus ``offset[2]`` (``forward_m cos(pitch)`` more)."""
+    return pitch_rotation(math.radians(pitch_deg)).T @ np.array([0.0, 0.0, -forward_m])
+
+
 def build_encoder(config: VOModelConfig, norm_layer: NormLayer | None = None) -> ResNet:
     """The ResNet named by ``config.encoder`` for ``config.in_channels`` input channels."""
     return build_resnet(config.encoder, config.in_channels, config.base_planes, norm_layer)
@@ -184,9 +197,10 @@ class VOModel(nn.Module):
     GroupNorm(1) as in the paper. ``action_embedding`` is a (num_actions, embedding_dim) float32 buffer: saved in the
     state dict, never trained.
 
-    ``config.derotate`` needs the ``camera`` the frames come from (its FOV, pitch and depth encoding) and the
-    ``motion`` whose ``turn_deg`` the turns were commanded with; ``VOModel.from_config(config)`` passes a full
-    Config's. The warp is a pair of non-persistent buffers, so state dicts are the same with and without it.
+    ``config.derotate`` and ``config.compensate_forward`` need the ``camera`` the frames come from (its FOV, pitch
+    and depth encoding) and the ``motion`` whose ``turn_deg`` and ``forward_m`` the steps were commanded with;
+    ``VOModel.from_config(config)`` passes a full Config's. The warps' constants are non-persistent buffers, so
+    state dicts are the same with and without them.
     """
 
     def __init__(self, config: VOModelConfig, norm_layer: NormLayer | None = None, *,
@@ -194,13 +208,19 @@ class VOModel(nn.Module):
         super().__init__()
         self.config = config
         self.camera = camera
+        if (config.derotate or config.compensate_forward) and (camera is None or motion is None):
+            which = "derotate" if config.derotate else "compensate_forward"
+            raise ValueError(f"a VO model with VOModelConfig.{which} needs the camera and motion configs")
         if config.derotate:
-            if camera is None or motion is None:
-                raise ValueError("a derotating VO model (VOModelConfig.derotate) needs the camera and motion configs")
             grid, scale = derotation_grids(config.input_height, config.input_width, camera.hfov_deg,
                                            camera.pitch_deg, motion.turn_deg)
             self.register_buffer("derotation_grid", grid, persistent=False)
             self.register_buffer("derotation_depth_scale", scale, persistent=False)
+        if config.compensate_forward:
+            rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
+            self.register_buffer("forward_rays", torch.from_numpy(rays).float(), persistent=False)
+            offset = forward_offset(camera.pitch_deg, motion.forward_m)
+            self.register_buffer("forward_offset", torch.from_numpy(offset).float(), persistent=False)
         self.encoder = build_encoder(config, norm_layer)
         self.feature_hw = feature_size(config.input_height, config.input_width)
         area = self.feature_hw[0] * self.feature_hw[1]
@@ -239,25 +259,72 @@ class VOModel(nn.Module):
         if "depth_t1" in channels:
             c = channels.index("depth_t1") - half
             depth = warped[:, c]
-            camera = self.camera
-            top = 1.0 if camera.normalize_depth else camera.max_depth_m
-            lo = camera.min_depth_m if camera.normalize_depth else 0.0
-            span = camera.max_depth_m - camera.min_depth_m if camera.normalize_depth else 1.0
-            metres = (lo + depth * span) * self.derotation_depth_scale[which]
-            rescaled = ((metres - lo) / span).clamp(0.0, top)
-            warped[:, c] = torch.where((depth <= 0.0) | (depth >= top), depth, rescaled)
+            warped[:, c] = self._redepth(depth, self._metres(depth) * self.derotation_depth_scale[which])
         out = pair.clone()
         out[turns, half:] = warped
+        return out
+
+    def _metres(self, depth: torch.Tensor) -> torch.Tensor:
+        """Depth readings as the camera encodes them (normalized or metres) -> metres."""
+        camera = self.camera
+        if not camera.normalize_depth:
+            return depth
+        return camera.min_depth_m + depth * (camera.max_depth_m - camera.min_depth_m)
+
+    def _redepth(self, depth: torch.Tensor, metres: torch.Tensor) -> torch.Tensor:
+        """``metres`` encoded as the camera does (clipped to its range) where the reading ``depth`` they came from
+        is valid; invalid (0) and far-clipped (the maximum) readings keep their values."""
+        camera = self.camera
+        top = 1.0 if camera.normalize_depth else camera.max_depth_m
+        if camera.normalize_depth:
+            encoded = (metres - camera.min_depth_m) / (camera.max_depth_m - camera.min_depth_m)
+        else:
+            encoded = metres
+        return torch.where((depth <= 0.0) | (depth >= top), depth, encoded.clamp(0.0, top))
+
+    def compensate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The pair with frame t of each forward row re-projected into frame t+1's view by the commanded forward
+        step, through frame t+1's depth (``forward_offset``); turn rows and the input tensor are left as they are.
+
+        Each pixel of frame t+1 is lifted to 3-D by its depth (invalid readings as at the far clip, where a 25 cm
+        step moves a point by a fraction of a pixel), moved into frame t's camera and frame t is sampled there
+        (bilinear); frame t's depth is re-expressed on frame t+1's axis. Frame t sees all of frame t+1's view
+        (it is behind it), so only occlusions are lost; what is left between the frames is the actuation noise.
+        Needs a depth channel (modalities 'rgbd' or 'depth')."""
+        rows = torch.nonzero(action == 0).squeeze(1)
+        if rows.numel() == 0:
+            return pair
+        channels = pair_channels(self.config.modalities)
+        half = pair.shape[1] // 2
+        c = channels.index("depth_t1") - half
+        depth_t1 = pair[rows, half + c]
+        top = 1.0 if self.camera.normalize_depth else self.camera.max_depth_m
+        valid = (depth_t1 > 0.0) & (depth_t1 < top)
+        z = torch.where(valid, self._metres(depth_t1), torch.full_like(depth_t1, self.camera.max_depth_m))
+        points = z[..., None] * self.forward_rays + self.forward_offset  # in frame t's camera
+        ahead = (-points[..., 2]).clamp_min(1e-6)
+        tan_x = math.tan(math.radians(self.camera.hfov_deg) / 2.0)
+        tan_y = tan_x * self.config.input_height / self.config.input_width
+        grid = torch.stack([points[..., 0] / ahead / tan_x, -points[..., 1] / ahead / tan_y], -1)
+        warped = F.grid_sample(pair[rows, :half], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        depth = warped[:, c]
+        warped[:, c] = self._redepth(depth, self._metres(depth) + self.forward_offset[2])
+        out = pair.clone()
+        out[rows, :half] = warped
         return out
 
     def forward(self, pair: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C, H, W) float32 pair, (B,) int64 action -> (B, 4) float32 (dx, dy, dz, dyaw)."""
         embedding = None
-        if action is None and (self.config.embedding != "none" or self.config.derotate):
-            need = "de-rotation" if self.config.derotate else f"embedding {self.config.embedding!r}"
+        warps = self.config.derotate or self.config.compensate_forward
+        if action is None and (self.config.embedding != "none" or warps):
+            need = ("de-rotation" if self.config.derotate else "forward compensation") if warps else (
+                f"embedding {self.config.embedding!r}")
             raise ValueError(f"VO {need} needs the action of the pair")
         if self.config.derotate:
             pair = self.derotate(pair, action)
+        if self.config.compensate_forward:
+            pair = self.compensate(pair, action)
         x = torch.flatten(self.compression(self.encoder(pair)), 1)
         if self.config.embedding != "none":
             embedding = self.action_embedding[action]

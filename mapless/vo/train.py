@@ -118,7 +118,7 @@ def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | 
     return save_weights_only(out, state, fp16)
 
 
-INIT_IGNORES = ("derotate",)
+INIT_IGNORES = ("derotate", "compensate_forward")
 """``config.vo`` fields a run may change from its ``--init`` checkpoint: they change what the network sees, not
 its weights (a plain VO seeds a derotating fine-tune)."""
 
