@@ -44,9 +44,9 @@ def test_grids_match_analytic_rays_without_pitch():
     torch.testing.assert_close(ones, torch.ones(2, 9, 16), atol=1e-6, rtol=0)
 
 
-@pytest.fixture(scope="module")
-def turn_pairs():
-    """Noise-free frames at START and after an exact 30 deg turn left (action 1) and right (action 2)."""
+def render_pairs(poses):
+    """Noise-free frame pairs (batch 1, ``stack_pair`` order) from START to each of ``poses`` (a dict of name ->
+    pose), rendered in the grey test room."""
     renderer = Renderer(CAMERA)
     renderer.set_scene(room())
 
@@ -55,12 +55,17 @@ def turn_pairs():
         depth = clip_and_normalize_depth(depth, CAMERA.min_depth_m, CAMERA.max_depth_m, CAMERA.normalize_depth)
         return {"rgb": rgb[None], "depth": depth.reshape(1, CAMERA.height, CAMERA.width, 1)}
 
-    pairs = {}
-    for action, sign in ((1, 1.0), (2, -1.0)):
-        turned = START + np.array([0.0, 0.0, 0.0, sign * math.radians(30.0)])
-        pairs[action] = stack_pair(obs(START), obs(turned), "rgbd")
+    start = obs(START)
+    pairs = {name: stack_pair(start, obs(pose), "rgbd") for name, pose in poses.items()}
     renderer.release()
     return pairs
+
+
+@pytest.fixture(scope="module")
+def turn_pairs():
+    """Noise-free frames at START and after an exact 30 deg turn left (action 1) and right (action 2)."""
+    return render_pairs({action: START + np.array([0.0, 0.0, 0.0, sign * math.radians(30.0)])
+                         for action, sign in ((1, 1.0), (2, -1.0))})
 
 
 @pytest.mark.parametrize("action", [1, 2])
@@ -154,21 +159,10 @@ def test_forward_offset_and_grid_against_analytic_rays():
 @pytest.fixture(scope="module")
 def forward_pairs():
     """Noise-free frames at START and after an exact forward step, and after one with 5 cm of slip to the right."""
-    renderer = Renderer(CAMERA)
-    renderer.set_scene(room())
-
-    def obs(pose):
-        rgb, depth = renderer.render_clean(pose)
-        depth = clip_and_normalize_depth(depth, CAMERA.min_depth_m, CAMERA.max_depth_m, CAMERA.normalize_depth)
-        return {"rgb": rgb[None], "depth": depth.reshape(1, CAMERA.height, CAMERA.width, 1)}
-
     step = forward_vector(START[3]) * CPU.motion.forward_m
     exact = START + np.array([step[0], 0.0, step[2], 0.0])
     slip = right_vector(START[3]) * 0.05
-    slipped = exact + np.array([slip[0], 0.0, slip[2], 0.0])
-    pairs = {name: stack_pair(obs(START), obs(pose), "rgbd") for name, pose in (("exact", exact), ("slip", slipped))}
-    renderer.release()
-    return pairs
+    return render_pairs({"exact": exact, "slip": exact + np.array([slip[0], 0.0, slip[2], 0.0])})
 
 
 def test_compensated_forward_frame_matches_the_frame_after(forward_pairs):

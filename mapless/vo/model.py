@@ -138,6 +138,14 @@ def vo_action(env_action: np.ndarray | torch.Tensor | int) -> torch.Tensor:
     return action - MOVE_FORWARD
 
 
+def _sample_positions(x, y, ahead, hfov_deg: float, height: int, width: int) -> tuple:
+    """Normalized ``grid_sample`` (x, y) positions (``align_corners=False``) of camera-frame points with components
+    ``x``, ``y`` and distance ``ahead`` = -z along the optical axis (numpy arrays or tensors alike)."""
+    tan_x = math.tan(math.radians(hfov_deg) / 2.0)
+    tan_y = tan_x * height / width
+    return x / ahead / tan_x, -y / ahead / tan_y
+
+
 def derotation_grids(
     height: int, width: int, hfov_deg: float, pitch_deg: float, turn_deg: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -155,8 +163,6 @@ def derotation_grids(
     a pure rotation the warp is exact (up to bilinear resampling); a turn's actuation noise is what remains.
     """
     rays = pixel_rays(width, height, hfov_deg).reshape(-1, 3)
-    tan_x = math.tan(math.radians(hfov_deg) / 2.0)
-    tan_y = tan_x * height / width
     pitch = pitch_rotation(math.radians(pitch_deg))
     grids, scales = [], []
     for yaw in (math.radians(turn_deg), -math.radians(turn_deg)):
@@ -164,7 +170,7 @@ def derotation_grids(
         ahead = -q[:, 2]
         visible = ahead > 1e-6
         depth = np.where(visible, ahead, 1.0)
-        grid = np.stack([q[:, 0] / depth / tan_x, -q[:, 1] / depth / tan_y], axis=-1)
+        grid = np.stack(_sample_positions(q[:, 0], q[:, 1], depth, hfov_deg, height, width), axis=-1)
         grid[~visible] = 2.0  # outside [-1, 1]: zeros
         grids.append(grid.reshape(height, width, 2))
         scales.append(np.where(visible, 1.0 / depth, 0.0).reshape(height, width))
@@ -271,16 +277,23 @@ class VOModel(nn.Module):
             return depth
         return camera.min_depth_m + depth * (camera.max_depth_m - camera.min_depth_m)
 
+    def _depth_top(self) -> float:
+        """The far-clipped reading: 1 for normalized depth, else the maximum in metres."""
+        return 1.0 if self.camera.normalize_depth else self.camera.max_depth_m
+
+    def _valid_depth(self, depth: torch.Tensor) -> torch.Tensor:
+        """Readings that are neither invalid (0) nor far-clipped (the maximum)."""
+        return (depth > 0.0) & (depth < self._depth_top())
+
     def _redepth(self, depth: torch.Tensor, metres: torch.Tensor) -> torch.Tensor:
         """``metres`` encoded as the camera does (clipped to its range) where the reading ``depth`` they came from
         is valid; invalid (0) and far-clipped (the maximum) readings keep their values."""
         camera = self.camera
-        top = 1.0 if camera.normalize_depth else camera.max_depth_m
         if camera.normalize_depth:
             encoded = (metres - camera.min_depth_m) / (camera.max_depth_m - camera.min_depth_m)
         else:
             encoded = metres
-        return torch.where((depth <= 0.0) | (depth >= top), depth, encoded.clamp(0.0, top))
+        return torch.where(self._valid_depth(depth), encoded.clamp(0.0, self._depth_top()), depth)
 
     def compensate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The pair with frame t of each forward row re-projected into frame t+1's view by the commanded forward
@@ -298,14 +311,12 @@ class VOModel(nn.Module):
         half = pair.shape[1] // 2
         c = channels.index("depth_t1") - half
         depth_t1 = pair[rows, half + c]
-        top = 1.0 if self.camera.normalize_depth else self.camera.max_depth_m
-        valid = (depth_t1 > 0.0) & (depth_t1 < top)
-        z = torch.where(valid, self._metres(depth_t1), torch.full_like(depth_t1, self.camera.max_depth_m))
+        far = torch.full_like(depth_t1, self.camera.max_depth_m)
+        z = torch.where(self._valid_depth(depth_t1), self._metres(depth_t1), far)
         points = z[..., None] * self.forward_rays + self.forward_offset  # in frame t's camera
         ahead = (-points[..., 2]).clamp_min(1e-6)
-        tan_x = math.tan(math.radians(self.camera.hfov_deg) / 2.0)
-        tan_y = tan_x * self.config.input_height / self.config.input_width
-        grid = torch.stack([points[..., 0] / ahead / tan_x, -points[..., 1] / ahead / tan_y], -1)
+        grid = torch.stack(_sample_positions(points[..., 0], points[..., 1], ahead, self.camera.hfov_deg,
+                                             self.config.input_height, self.config.input_width), -1)
         warped = F.grid_sample(pair[rows, :half], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
         depth = warped[:, c]
         warped[:, c] = self._redepth(depth, self._metres(depth) + self.forward_offset[2])
@@ -316,10 +327,14 @@ class VOModel(nn.Module):
     def forward(self, pair: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C, H, W) float32 pair, (B,) int64 action -> (B, 4) float32 (dx, dy, dz, dyaw)."""
         embedding = None
-        warps = self.config.derotate or self.config.compensate_forward
-        if action is None and (self.config.embedding != "none" or warps):
-            need = ("de-rotation" if self.config.derotate else "forward compensation") if warps else (
-                f"embedding {self.config.embedding!r}")
+        if action is None and (self.config.embedding != "none" or self.config.derotate
+                               or self.config.compensate_forward):
+            if self.config.derotate:
+                need = "de-rotation"
+            elif self.config.compensate_forward:
+                need = "forward compensation"
+            else:
+                need = f"embedding {self.config.embedding!r}"
             raise ValueError(f"VO {need} needs the action of the pair")
         if self.config.derotate:
             pair = self.derotate(pair, action)
