@@ -636,6 +636,9 @@ COMMANDS = [
         config_arg("--compensate-forward", "vo.compensate_forward", "re-project frame t of forward pairs into frame "
                    "t+1's view by the commanded step through its depth (beyond the paper; may differ from --init's)",
                    action="store_const", const=True),
+        config_arg("--refine", "vo.refine", "add a refining pass: re-project frame t by a frozen first pass's "
+                   "estimate (--init's network) and estimate the motion left (beyond the paper)",
+                   action="store_const", const=True),
         config_arg("--rotation-weight", "vo_train.rotation_weight", "weight of the dyaw term in the MSE (default: "
                    "1, the paper's plain MSE)", type=positive_float),
         config_arg("--seed", "vo_train.seed", "training seed (default: 0)", type=non_negative_int),

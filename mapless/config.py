@@ -268,6 +268,20 @@ class VOModelConfig:
     through frame t+1's depth before the encoder (``mapless.vo.model.VOModel.compensate``), so a forward pair, too,
     differs only by its actuation noise (and occlusions). Needs a depth channel. Not in the paper, off in the
     presets (``vo train --compensate-forward``); changes no weight, like ``derotate``."""
+    refine: bool = False
+    """A second, refining pass (``mapless.vo.model.VOModel``, beyond the paper; off in the presets, ``vo train
+    --refine``): a frozen copy of this network without ``refine`` (``VOModel.base``, with this config's
+    ``derotate`` / ``compensate_forward``) estimates the step, frame t is re-projected into the view of the camera
+    at that estimate through frame t+1's depth (``VOModel.warp``), and this network estimates the small motion
+    left between the aligned frames, composed onto the first estimate. Needs a depth channel. A plain checkpoint
+    seeds both passes (``vo train --init``), the refining head's last layer zeroed so training starts from the
+    first estimate."""
+    refine_noise_m: float = 0.015
+    """Training only (like dropout): the standard deviation in metres of Gaussian noise added to the first
+    estimate's dx and dz before the warp, so the refining pass sees at least the first pass's validation errors,
+    not its (smaller) errors on its own training pairs."""
+    refine_noise_rad: float = 0.008
+    """As ``refine_noise_m`` for the first estimate's dyaw, in radians."""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("resnet18", "resnet50", "tiny"):
@@ -288,6 +302,11 @@ class VOModelConfig:
             raise ValueError(f"VO compression_channels={self.compression_channels} must be >= 1 or None")
         if self.compensate_forward and self.modalities == "rgb":
             raise ValueError("VO compensate_forward needs depth (modalities 'rgbd' or 'depth'), got 'rgb'")
+        if self.refine and self.modalities == "rgb":
+            raise ValueError("VO refine needs depth (modalities 'rgbd' or 'depth'), got 'rgb'")
+        if not (self.refine_noise_m >= 0.0 and self.refine_noise_rad >= 0.0):
+            raise ValueError(f"VO refine_noise_m={self.refine_noise_m} and refine_noise_rad={self.refine_noise_rad} "
+                             "must be >= 0")
 
     @property
     def in_channels(self) -> int:

@@ -184,7 +184,7 @@ def test_compensated_forward_frame_matches_the_frame_after(forward_pairs):
     # Frame t's depth as sampled, not re-expressed on frame t+1's axis: forward_m cos(pitch) too far.
     span = CAMERA.max_depth_m - CAMERA.min_depth_m
     valid = (out[0, 3] > 0) & (out[0, 3] < 1)
-    sampled = out[0, 3] - model.forward_offset[2].item() / span
+    sampled = out[0, 3] - forward_offset(CAMERA.pitch_deg, CPU.motion.forward_m)[2] / span
     assert error(out, *depth) < 0.2 * (sampled - pair[0, 7]).abs()[valid].mean().item()
     slipped = forward_pairs["slip"]
     assert error(model.compensate(slipped, torch.tensor([0])), *depth) > 3 * error(out, *depth)

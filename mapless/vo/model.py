@@ -20,6 +20,11 @@ that needs no depth), so what is left for the network is the actuation noise, as
 Forward compensation (``VOModelConfig.compensate_forward``, beyond the paper) does the same for forward steps with
 depth: frame t of a forward pair is re-projected into frame t+1's view by the commanded ``forward_m`` through frame
 t+1's depth (``forward_offset``, ``VOModel.compensate``); turn rows are not touched.
+Refinement (``VOModelConfig.refine``, beyond the paper): a frozen first pass (``VOModel.base``, the same network
+without ``refine``) estimates the step; frame t is re-projected into the view of the camera at that estimate
+through frame t+1's depth (``VOModel.warp``, the general form of the forward compensation), and the network itself
+estimates the motion left between the aligned frames (a residual of ~1 px instead of a 30 deg turn or a 25 cm step),
+composed onto the first estimate (``compose_egomotion``).
 
 Output: (B, 4) float32 ``(dx, dy, dz, dyaw)``, the pose after the step in the agent frame before it (metres,
 radians), the convention of ``mapless/geometry.py`` (x right, y up, z backward, yaw left-positive).
@@ -29,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -187,6 +193,29 @@ def forward_offset(pitch_deg: float, forward_m: float) -> np.ndarray:
     return pitch_rotation(math.radians(pitch_deg)).T @ np.array([0.0, 0.0, -forward_m])
 
 
+def camera_motion(egomotion: torch.Tensor, pitch_deg: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(rotation (B, 3, 3), offset (B, 3))`` taking camera coordinates after a step ``egomotion`` (B, 4) to those
+    before it: a point at ``Y`` in the later camera is at ``rotation @ Y + offset`` in the earlier one.
+
+    The camera, pitched by ``pitch_deg`` about x (P), sits on the agent's vertical axis, so the agent's yaw Y(dyaw)
+    and translation t = (dx, dy, dz) move it by ``rotation = P^T Y P`` and ``offset = P^T t`` (the camera height
+    cancels: a yaw keeps the vertical axis). ``forward_offset`` is the offset of a commanded forward step."""
+    yaw = egomotion[:, 3]
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    turn = torch.stack([c, zero, s, zero, one, zero, -s, zero, c], dim=1).view(-1, 3, 3)
+    pitch = torch.as_tensor(pitch_rotation(math.radians(pitch_deg)), dtype=egomotion.dtype, device=egomotion.device)
+    return pitch.T @ turn @ pitch, egomotion[:, :3] @ pitch
+
+
+def compose_egomotion(first: torch.Tensor, then: torch.Tensor) -> torch.Tensor:
+    """(B, 4) egomotion of ``first`` followed by ``then`` (expressed in the agent frame after ``first``): the torch
+    form of ``mapless.geometry.compose`` for relative motions (the yaw is not wrapped)."""
+    c, s = torch.cos(first[:, 3]), torch.sin(first[:, 3])
+    return torch.stack([first[:, 0] + c * then[:, 0] + s * then[:, 2], first[:, 1] + then[:, 1],
+                        first[:, 2] - s * then[:, 0] + c * then[:, 2], first[:, 3] + then[:, 3]], dim=1)
+
+
 def build_encoder(config: VOModelConfig, norm_layer: NormLayer | None = None) -> ResNet:
     """The ResNet named by ``config.encoder`` for ``config.in_channels`` input channels."""
     return build_resnet(config.encoder, config.in_channels, config.base_planes, norm_layer)
@@ -203,10 +232,15 @@ class VOModel(nn.Module):
     GroupNorm(1) as in the paper. ``action_embedding`` is a (num_actions, embedding_dim) float32 buffer: saved in the
     state dict, never trained.
 
-    ``config.derotate`` and ``config.compensate_forward`` need the ``camera`` the frames come from (its FOV, pitch
-    and depth encoding) and the ``motion`` whose ``turn_deg`` and ``forward_m`` the steps were commanded with;
-    ``VOModel.from_config(config)`` passes a full Config's. The warps' constants are non-persistent buffers, so
-    state dicts are the same with and without them.
+    ``config.derotate``, ``config.compensate_forward`` and ``config.refine`` need the ``camera`` the frames come
+    from (its FOV, pitch and depth encoding) and the ``motion`` whose ``turn_deg`` and ``forward_m`` the steps
+    were commanded with; ``VOModel.from_config(config)`` passes a full Config's. The warps' constants are
+    non-persistent buffers, so state dicts are the same with and without them.
+
+    With ``config.refine`` the model holds its first pass as ``base`` (a ``VOModel`` of the same config without
+    ``refine``; its weights are the state dict's ``base.*`` entries, frozen: no gradients, always in eval mode) and
+    the derotation / compensation apply to that pass only. In training mode the first estimate gets Gaussian noise
+    (``config.refine_noise_m`` / ``refine_noise_rad``, from torch's global generator) before the warp.
     """
 
     def __init__(self, config: VOModelConfig, norm_layer: NormLayer | None = None, *,
@@ -214,19 +248,25 @@ class VOModel(nn.Module):
         super().__init__()
         self.config = config
         self.camera = camera
-        if (config.derotate or config.compensate_forward) and (camera is None or motion is None):
-            which = "derotate" if config.derotate else "compensate_forward"
+        if (config.derotate or config.compensate_forward or config.refine) and (camera is None or motion is None):
+            which = "refine" if config.refine else "derotate" if config.derotate else "compensate_forward"
             raise ValueError(f"a VO model with VOModelConfig.{which} needs the camera and motion configs")
-        if config.derotate:
+        if config.refine:
+            self.base = VOModel(replace(config, refine=False), norm_layer, camera=camera, motion=motion)
+            self.base.requires_grad_(False)
+            self.base.eval()
+            rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
+            self.register_buffer("rays", torch.from_numpy(rays).float(), persistent=False)
+        elif config.derotate:
             grid, scale = derotation_grids(config.input_height, config.input_width, camera.hfov_deg,
                                            camera.pitch_deg, motion.turn_deg)
             self.register_buffer("derotation_grid", grid, persistent=False)
             self.register_buffer("derotation_depth_scale", scale, persistent=False)
-        if config.compensate_forward:
+        if config.compensate_forward and not config.refine:
             rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
-            self.register_buffer("forward_rays", torch.from_numpy(rays).float(), persistent=False)
-            offset = forward_offset(camera.pitch_deg, motion.forward_m)
-            self.register_buffer("forward_offset", torch.from_numpy(offset).float(), persistent=False)
+            self.register_buffer("rays", torch.from_numpy(rays).float(), persistent=False)
+            step = torch.tensor([[0.0, 0.0, -motion.forward_m, 0.0]])
+            self.register_buffer("forward_step", step, persistent=False)
         self.encoder = build_encoder(config, norm_layer)
         self.feature_hw = feature_size(config.input_height, config.input_width)
         area = self.feature_hw[0] * self.feature_hw[1]
@@ -295,38 +335,58 @@ class VOModel(nn.Module):
             encoded = metres
         return torch.where(self._valid_depth(depth), encoded.clamp(0.0, self._depth_top()), depth)
 
-    def compensate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The pair with frame t of each forward row re-projected into frame t+1's view by the commanded forward
-        step, through frame t+1's depth (``forward_offset``); turn rows and the input tensor are left as they are.
+    def warp(self, pair: torch.Tensor, egomotion: torch.Tensor) -> torch.Tensor:
+        """The pair with frame t re-projected into the view of a camera moved by ``egomotion`` (B, 4) from frame
+        t's, through frame t+1's depth (``camera_motion``); frame t+1 and the input tensor are left as they are.
 
-        Each pixel of frame t+1 is lifted to 3-D by its depth (invalid readings as at the far clip, where a 25 cm
-        step moves a point by a fraction of a pixel), moved into frame t's camera and frame t is sampled there
-        (bilinear); frame t's depth is re-expressed on frame t+1's axis. Frame t sees all of frame t+1's view
-        (it is behind it), so only occlusions are lost; what is left between the frames is the actuation noise.
-        Needs a depth channel (modalities 'rgbd' or 'depth')."""
-        rows = torch.nonzero(action == 0).squeeze(1)
-        if rows.numel() == 0:
-            return pair
+        Each pixel of frame t+1 is lifted to 3-D by its depth (invalid readings as at the far clip, where a step
+        moves a point by a fraction of a pixel), moved into frame t's camera and frame t is sampled there
+        (bilinear; points outside frame t's view read zeros); frame t's depth is re-expressed on the moved
+        camera's axis. With the true egomotion the frames then differ by occlusions, the view frame t does not
+        cover and resampling only. Needs a depth channel (modalities 'rgbd' or 'depth')."""
         channels = pair_channels(self.config.modalities)
         half = pair.shape[1] // 2
         c = channels.index("depth_t1") - half
-        depth_t1 = pair[rows, half + c]
+        depth_t1 = pair[:, half + c]
         far = torch.full_like(depth_t1, self.camera.max_depth_m)
         z = torch.where(self._valid_depth(depth_t1), self._metres(depth_t1), far)
-        points = z[..., None] * self.forward_rays + self.forward_offset  # in frame t's camera
-        ahead = (-points[..., 2]).clamp_min(1e-6)
+        rotation, offset = camera_motion(egomotion.to(pair.dtype), self.camera.pitch_deg)
+        points = torch.einsum("bij,bhwj->bhwi", rotation, z[..., None] * self.rays) + offset[:, None, None, :]
+        ahead = -points[..., 2]
+        visible = ahead > 1e-6
+        ahead = torch.where(visible, ahead, torch.ones_like(ahead))
         grid = torch.stack(_sample_positions(points[..., 0], points[..., 1], ahead, self.camera.hfov_deg,
                                              self.config.input_height, self.config.input_width), -1)
-        warped = F.grid_sample(pair[rows, :half], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        grid = torch.where(visible[..., None], grid, torch.full_like(grid, 2.0))  # behind: outside, zeros
+        warped = F.grid_sample(pair[:, :half], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
         depth = warped[:, c]
-        warped[:, c] = self._redepth(depth, self._metres(depth) + self.forward_offset[2])
+        # The sampled point, at z-depth s along frame t's ray points / ahead, in the moved camera: rotation^T
+        # (s points / ahead - offset); its z-depth there is minus that vector's z component.
+        moved = self._metres(depth)[..., None] * points / ahead[..., None] - offset[:, None, None, :]
+        warped[:, c] = self._redepth(depth, -(moved * rotation[:, None, None, :, 2]).sum(-1))
+        return torch.cat([warped, pair[:, half:]], dim=1)
+
+    def compensate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The pair with frame t of each forward row re-projected into frame t+1's view by the commanded forward
+        step (``warp`` by ``(0, 0, -forward_m, 0)``; its offset is ``forward_offset``); turn rows and the input
+        tensor are left as they are. Frame t sees all of frame t+1's view (it is behind it), so only occlusions
+        are lost; what is left between the frames is the actuation noise."""
+        rows = torch.nonzero(action == 0).squeeze(1)
+        if rows.numel() == 0:
+            return pair
         out = pair.clone()
-        out[rows, :half] = warped
+        out[rows] = self.warp(pair[rows], self.forward_step.expand(rows.numel(), -1))
         return out
+
+    def train(self, mode: bool = True) -> VOModel:
+        """``nn.Module.train``; a refining model's first pass stays in eval mode (frozen: no dropout)."""
+        super().train(mode)
+        if self.config.refine:
+            self.base.eval()
+        return self
 
     def forward(self, pair: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C, H, W) float32 pair, (B,) int64 action -> (B, 4) float32 (dx, dy, dz, dyaw)."""
-        embedding = None
         if action is None and (self.config.embedding != "none" or self.config.derotate
                                or self.config.compensate_forward):
             if self.config.derotate:
@@ -336,10 +396,22 @@ class VOModel(nn.Module):
             else:
                 need = f"embedding {self.config.embedding!r}"
             raise ValueError(f"VO {need} needs the action of the pair")
+        if self.config.refine:
+            with torch.no_grad():
+                start = self.base(pair, action)
+                if self.training:
+                    m, rad = self.config.refine_noise_m, self.config.refine_noise_rad
+                    start = start + torch.randn_like(start) * start.new_tensor([m, 0.0, m, rad])
+            return compose_egomotion(start, self._head(self.warp(pair, start), action))
         if self.config.derotate:
             pair = self.derotate(pair, action)
         if self.config.compensate_forward:
             pair = self.compensate(pair, action)
+        return self._head(pair, action)
+
+    def _head(self, pair: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
+        """Encoder, compression and FC head on the (already warped) pair."""
+        embedding = None
         x = torch.flatten(self.compression(self.encoder(pair)), 1)
         if self.config.embedding != "none":
             embedding = self.action_embedding[action]

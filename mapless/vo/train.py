@@ -118,9 +118,20 @@ def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | 
     return save_weights_only(out, state, fp16)
 
 
-INIT_IGNORES = ("derotate", "compensate_forward")
+INIT_IGNORES = ("derotate", "compensate_forward", "refine", "refine_noise_m", "refine_noise_rad")
 """``config.vo`` fields a run may change from its ``--init`` checkpoint: they change what the network sees, not
-its weights (a plain VO seeds a derotating fine-tune)."""
+its weights (a plain VO seeds a derotating fine-tune), or (``refine``) add a refining pass that a plain VO's
+weights seed (``refine_init_weights``)."""
+
+
+def refine_init_weights(weights: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A refining model's state dict from a plain VO's ``weights``: they become the frozen first pass
+    (``base.*``) and seed the refining pass, whose last Linear layer is zeroed, so the refined model starts out
+    predicting exactly the first pass's estimate (``compose_egomotion`` with a zero residual)."""
+    last = max(int(name.split(".")[1]) for name in weights if name.startswith("fc."))
+    head = {name: (torch.zeros_like(value) if name.startswith(f"fc.{last}.") else value.clone())
+            for name, value in weights.items()}
+    return {**head, **{f"base.{name}": value for name, value in weights.items()}}
 
 
 def resume_ignores() -> list[str]:
@@ -210,13 +221,24 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
                                         error=CheckpointError, init_ignore=INIT_IGNORES)
     # Seeds: the global RNGs (model init, dropout, data code) and the augmentation generator get seed + rank;
     # shuffling (epoch_indices) uses tc.seed on every rank.
+    if config.vo.refine and state is None and init_state is None:
+        raise CheckpointError(f"{out_dir}: a refining VO run (vo.refine) starts from its first pass's checkpoint: "
+                              "give it as --init")
     seed_everything(tc.seed + info.rank)
     aug_rng = torch.Generator().manual_seed(tc.seed + info.rank)
     model = VOModel.from_config(config).to(info.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=tc.lr)
     progress, pending_rng, lr_change = _Progress(), None, {}
     if init_state is not None:
-        load_weights(model, init_state["model"], init, "VO model")
+        weights, init_vo = init_state["model"], init_state["config"].get("vo", {})
+        if config.vo.refine and not init_vo.get("refine", False):
+            for name in ("derotate", "compensate_forward"):
+                if bool(init_vo.get(name, False)) != getattr(config.vo, name):
+                    raise CheckpointError(f"{init}: the refining run's first pass is this network, trained with "
+                                          f"vo.{name}={init_vo.get(name, False)}; run with the same (vo train "
+                                          f"--{name.replace('_', '-')} when True)")
+            weights = refine_init_weights(weights)
+        load_weights(model, weights, init, "VO model")
     if state is not None:
         load_weights(model, state["model"], last_path, "VO model")
         load_optimizer(optimizer, state, last_path)
