@@ -1,14 +1,18 @@
 """Scenes with known geometry for tests that render (imported by test modules; pytest puts tests/ on sys.path).
 
-A grey, untextured room around ``START``: the geometric odometry's recovery tests and the VO de-rotation tests
-render their frames in it.
+A grey, untextured room around ``START``: the geometric odometry's recovery tests and the VO warp tests
+(de-rotation, forward compensation, refinement) render their frames in it; ``render_pairs`` renders VO pairs there.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from mapless.config import CPU, CameraConfig
 from mapless.scenes.shapes import Material, box, prism, quad, with_textures
+from mapless.sim.renderer import Renderer
+from mapless.sim.sensor_noise import clip_and_normalize_depth
+from mapless.vo.model import stack_pair
 
 GREY = Material(-1, (0.6, 0.6, 0.6))
 NO_TEXTURES = np.zeros((0, 1, 1, 3), np.uint8)
@@ -35,3 +39,20 @@ def room():
              box(np.array([-1.2, 0.0, -2.2]), np.array([-0.7, 1.2, -1.7]), GREY),
              prism(np.array([0.1, -3.3]), 0.35, 0.0, 1.5, 4, GREY)]
     return with_textures(parts, NO_TEXTURES)
+
+
+def render_pairs(poses, camera: CameraConfig = CPU.camera):
+    """Noise-free frame pairs (batch 1, ``stack_pair`` order, 'rgbd') from START to each of ``poses`` (a dict of
+    name -> pose), rendered in ``room()`` by ``camera``."""
+    renderer = Renderer(camera)
+    renderer.set_scene(room())
+
+    def obs(pose):
+        rgb, depth = renderer.render_clean(pose)
+        depth = clip_and_normalize_depth(depth, camera.min_depth_m, camera.max_depth_m, camera.normalize_depth)
+        return {"rgb": rgb[None], "depth": depth.reshape(1, camera.height, camera.width, 1)}
+
+    start = obs(START)
+    pairs = {name: stack_pair(start, obs(pose), "rgbd") for name, pose in poses.items()}
+    renderer.release()
+    return pairs

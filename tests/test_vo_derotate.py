@@ -10,14 +10,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from rendered_rooms import START, room
+from rendered_rooms import START, render_pairs
 
 from mapless.config import CPU, MotionConfig, VOModelConfig, config_from_dict
 from mapless.geometry import forward_vector, right_vector
-from mapless.sim.renderer import Renderer
-from mapless.sim.sensor_noise import clip_and_normalize_depth
 from mapless.vo.augment import flip
-from mapless.vo.model import VOModel, derotation_grids, forward_offset, stack_pair
+from mapless.vo.model import VOModel, derotation_grids, forward_offset
 
 CAMERA = CPU.camera
 DEROTATING = replace(CPU, vo=replace(CPU.vo, derotate=True))
@@ -42,23 +40,6 @@ def test_grids_match_analytic_rays_without_pitch():
     torch.testing.assert_close(still[0, ..., 0], cols.expand(9, 16), atol=1e-6, rtol=0)
     torch.testing.assert_close(still[0, ..., 1], rows[:, None].expand(9, 16), atol=1e-6, rtol=0)
     torch.testing.assert_close(ones, torch.ones(2, 9, 16), atol=1e-6, rtol=0)
-
-
-def render_pairs(poses):
-    """Noise-free frame pairs (batch 1, ``stack_pair`` order) from START to each of ``poses`` (a dict of name ->
-    pose), rendered in the grey test room."""
-    renderer = Renderer(CAMERA)
-    renderer.set_scene(room())
-
-    def obs(pose):
-        rgb, depth = renderer.render_clean(pose)
-        depth = clip_and_normalize_depth(depth, CAMERA.min_depth_m, CAMERA.max_depth_m, CAMERA.normalize_depth)
-        return {"rgb": rgb[None], "depth": depth.reshape(1, CAMERA.height, CAMERA.width, 1)}
-
-    start = obs(START)
-    pairs = {name: stack_pair(start, obs(pose), "rgbd") for name, pose in poses.items()}
-    renderer.release()
-    return pairs
 
 
 @pytest.fixture(scope="module")
