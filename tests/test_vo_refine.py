@@ -133,6 +133,8 @@ def test_refine_run_seeds_from_a_plain_checkpoint_and_refuses_misleading_starts(
     assert config.vo.refine and isinstance(model.base, VOModel)
     for p, q in zip(plain.parameters(), model.base.parameters()):  # the first pass did not move
         torch.testing.assert_close(p.half().float(), q, rtol=0, atol=0)
+    with pytest.raises(CheckpointError, match="shipped.pt: a refining VO .* seeds only a refining run"):
+        train(TINY, train_data, val_data, tmp_path / "plain2", epochs=1, progress=False, init=tmp_path / "shipped.pt")
     with pytest.raises(CheckpointError, match="give it as --init"):
         train(refining, train_data, val_data, tmp_path / "scratch", epochs=1, progress=False)
     with pytest.raises(CheckpointError, match=r"plain/last.pt: .*vo.derotate=False"):

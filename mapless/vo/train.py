@@ -238,6 +238,8 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
                                           f"vo.{name}={init_vo.get(name, False)}; run with the same (vo train "
                                           f"--{name.replace('_', '-')} when True)")
             weights = refine_init_weights(weights)
+        elif init_vo.get("refine", False) and not config.vo.refine:
+            raise CheckpointError(f"{init}: a refining VO (vo.refine) seeds only a refining run: add --refine")
         load_weights(model, weights, init, "VO model")
     if state is not None:
         load_weights(model, state["model"], last_path, "VO model")
