@@ -646,17 +646,17 @@ class OdometryConfig:
     quadrature to the action-mean prior's (the actuation noise alone does not expect it) and to the gate of the
     fused odometry (the learned VO's covariance, which holds its errors on collisions, stays its MAP prior)."""
     learned_covariance: tuple[tuple[float, ...], ...] = (
-        (0.000415, 9.91e-06, 0.000104, 9.91e-06, 0.000261, 1.62e-06, 0.000104, 1.62e-06, 9.08e-05),
-        (0.000829, -1.27e-06, 0.000307, -1.27e-06, 0.000233, -3.08e-05, 0.000307, -3.08e-05, 0.000237),
-        (0.000831, 3.26e-06, 0.00028, 3.26e-06, 0.00023, 2.04e-05, 0.00028, 2.04e-05, 0.000255),
+        (0.000231, 9.56e-06, 5.16e-05, 9.56e-06, 0.000153, -2.19e-06, 5.16e-05, -2.19e-06, 4.26e-05),
+        (0.000439, -4.33e-05, 0.000167, -4.33e-05, 0.000138, -4.25e-05, 0.000167, -4.25e-05, 0.000129),
+        (0.000431, 3.87e-05, 0.000138, 3.87e-05, 0.000156, 3.46e-05, 0.000138, 3.46e-05, 0.000131),
     )
     """Error second moment E[e e^T] of the learned VO with TTA (the shipped cpu checkpoint) over (dx, dz, dyaw),
     m^2 / m rad / rad^2, per VO action (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT), each 3x3 row-major: the fused
     odometry's prior covariance. Measured on 3,000 train pairs collected with seed 1 (train houses, pairs the VO
     did not train on: ``mapless vo collect --split train --pairs 3000 --seed 1``) as the ``second_moment`` of
-    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 2.0 / 1.6 cm / 0.95 crad forward,
-    2.9 / 1.5 cm / 1.6 crad per turn (the de-rotating VO; the one shipped before it: 2.0 / 1.6 / 0.97 and 3.0 / 1.5
-    / 2.2)."""
+    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 1.5 / 1.2 cm / 0.65 crad forward,
+    2.1 / 1.2 cm / 1.1 crad per turn (the refining VO; the de-rotating one before it: 2.0 / 1.6 / 0.95 and 2.9 /
+    1.5 / 1.6)."""
 
     def __post_init__(self) -> None:
         if self.calibration_layout not in (None, "v0.1.7", "80x80x5"):

@@ -28,8 +28,8 @@ GT_POLICY = [  # test-0-0, test-0-1: steps, collisions, SPL
 """The shipped policy with ground-truth egomotion on the first two test episodes."""
 
 LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final localization error (m)
-    (34, 6, 0.7287024054855143, 0.052297874127225155),
-    (36, 9, 0.6672268606107389, 0.2829919873314236),
+    (38, 6, 0.6947912759095077, 0.140935602729765),
+    (36, 9, 0.6675776452650732, 0.07367595948389313),
 ]
 """The paper's agent (the shipped policy localized by the shipped VO with TTA) on the same episodes."""
 
