@@ -255,16 +255,15 @@ class VOModel(nn.Module):
             self.base = VOModel(replace(config, refine=False), norm_layer, camera=camera, motion=motion)
             self.base.requires_grad_(False)
             self.base.eval()
-            rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
-            self.register_buffer("rays", torch.from_numpy(rays).float(), persistent=False)
         elif config.derotate:
             grid, scale = derotation_grids(config.input_height, config.input_width, camera.hfov_deg,
                                            camera.pitch_deg, motion.turn_deg)
             self.register_buffer("derotation_grid", grid, persistent=False)
             self.register_buffer("derotation_depth_scale", scale, persistent=False)
-        if config.compensate_forward and not config.refine:
+        if config.refine or config.compensate_forward:  # the rays ``warp`` lifts frame t+1's depth along
             rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
             self.register_buffer("rays", torch.from_numpy(rays).float(), persistent=False)
+        if config.compensate_forward and not config.refine:
             step = torch.tensor([[0.0, 0.0, -motion.forward_m, 0.0]])
             self.register_buffer("forward_step", step, persistent=False)
         self.encoder = build_encoder(config, norm_layer)

@@ -219,11 +219,11 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     state, init_state = resume_or_start(last_path, read_vo_checkpoint, config.to_dict(), resume_ignores(),
                                         resume=resume, init=init, init_section="vo", init_what="VO model",
                                         error=CheckpointError, init_ignore=INIT_IGNORES)
-    # Seeds: the global RNGs (model init, dropout, data code) and the augmentation generator get seed + rank;
-    # shuffling (epoch_indices) uses tc.seed on every rank.
     if config.vo.refine and state is None and init_state is None:
         raise CheckpointError(f"{out_dir}: a refining VO run (vo.refine) starts from its first pass's checkpoint: "
                               "give it as --init")
+    # Seeds: the global RNGs (model init, dropout, data code) and the augmentation generator get seed + rank;
+    # shuffling (epoch_indices) uses tc.seed on every rank.
     seed_everything(tc.seed + info.rank)
     aug_rng = torch.Generator().manual_seed(tc.seed + info.rank)
     model = VOModel.from_config(config).to(info.device)
