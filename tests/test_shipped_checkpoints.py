@@ -50,8 +50,16 @@ def first_test_episodes():
     return generate_split_episodes("test", 2, CPU)
 
 
-def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_test_episodes):
+@pytest.fixture
+def one_thread():
+    """The values were recorded on one thread (as `mapless eval` runs); the suite's own thread count is restored."""
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_test_episodes, one_thread):
     spec = AgentSpec("gt-policy", CPU, policy_checkpoint=shipped_checkpoint("policy"))
     result = evaluate_agent(spec, first_test_episodes, source="procedural apartment test", progress=False)
     got = [(e["steps"], e["collisions"], e["spl"]) for e in result.episodes]
@@ -61,8 +69,7 @@ def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_
 
 
 @pytest.mark.slow
-def test_the_paper_agent_with_the_shipped_pair_navigates_as_measured(first_test_episodes):
-    torch.set_num_threads(1)
+def test_the_paper_agent_with_the_shipped_pair_navigates_as_measured(first_test_episodes, one_thread):
     spec = AgentSpec("vo", CPU, policy_checkpoint=shipped_checkpoint("policy"), vo_checkpoint=shipped_checkpoint("vo"),
                      tta=True, odometry="learned")
     result = evaluate_agent(spec, first_test_episodes, source="procedural apartment test", progress=False)

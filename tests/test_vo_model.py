@@ -77,14 +77,18 @@ def test_embedding_is_a_frozen_buffer():
 
 @pytest.mark.parametrize("embedding", ["fc1", "fc2"])
 def test_action_changes_the_output(embedding):
+    # One pair three times: with an embedding the action moves the output far more than the batch rows' rounding
+    # (~1e-7: the kernels need not sum each row in the same order), without one the rows agree up to that rounding.
+    torch.manual_seed(0)
     config = replace(SMALL, embedding=embedding)
     model = VOModel(config).eval()
     pair = _inputs(config, batch=1)[0].expand(3, -1, -1, -1)
     out = model(pair, torch.tensor([0, 1, 2]))
-    assert not torch.allclose(out[0], out[1]) and not torch.allclose(out[1], out[2])
+    assert (out[0] - out[1]).abs().max() > 1e-3 and (out[1] - out[2]).abs().max() > 1e-3
     none = VOModel(replace(config, embedding="none")).eval()
     out = none(pair)
-    assert torch.allclose(out[0], out[1])
+    torch.testing.assert_close(out[0], out[1], rtol=0, atol=1e-6)
+    torch.testing.assert_close(out[1], out[2], rtol=0, atol=1e-6)
 
 
 def test_missing_action_raises():
