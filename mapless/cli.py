@@ -248,7 +248,8 @@ def _write_keeping(value: dict[str, Any], path: str) -> None:
         except OSError:
             raise MaplessError(f"{path}: cannot write the result ({err.strerror or err}), nor a copy in "
                                f"{fallback.parent}") from err
-        raise MaplessError(f"{path}: cannot write the result ({err.strerror or err}); it is kept in {fallback}") from err
+        raise MaplessError(f"{path}: cannot write the result ({err.strerror or err}); it is kept in "
+                           f"{fallback}") from err
 
 
 SHIPPED = {"vo": "vo_cpu.pt", "policy": "policy_cpu.pt"}
@@ -345,7 +346,8 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
     if args.checkpoint is None and args.odometry != "geometric":
         raise MaplessError("vo eval needs --checkpoint (a VO checkpoint) unless --odometry geometric")
     result = evaluate_vo_checkpoint(args.checkpoint, args.data, args.split, tta=args.tta,
-                                    odometry=_odometry_sections(args.odometry), depth_calibration=args.depth_calibration,
+                                    odometry=_odometry_sections(args.odometry),
+                                    depth_calibration=args.depth_calibration,
                                     config=get_preset(args.preset), families=args.families,
                                     redwood_table=args.redwood_table,
                                     drift_episodes=args.drift_episodes, drift_max_steps=args.drift_max_steps,
@@ -566,6 +568,14 @@ COMMANDS = [
                    "it on when resuming a run", action="store_const", const=True),
         config_arg("--lr", "policy_train.lr", "PPO Adam learning rate (default: habitat's 2.5e-4)",
                    type=positive_float),
+        config_arg("--num-envs", "policy_train.num_envs",
+                   "environments per rank (default: the preset's; more envs is a larger PPO batch)",
+                   type=positive_int),
+        config_arg("--envs-per-worker", "policy_train.envs_per_worker",
+                   "environments hosted by each vector-env worker process (default: the preset's)", type=positive_int),
+        config_arg("--entropy-coef", "policy_train.entropy_coef",
+                   "PPO entropy bonus weight (default: habitat's 0.01; lower brings the sampled training behaviour "
+                   "closer to the argmax the agent acts with)", type=unit_float),
         config_arg("--seed", "policy_train.seed", "training seed (default: the preset's)", type=non_negative_int),
         config_arg("--goal-noise-fraction", "policy_train.goal_noise_fraction",
                    "share of episodes whose goal is tracked with a noisy egomotion (robustness to odometry error; "

@@ -13,7 +13,8 @@ import pytest
 import trimesh
 
 from mapless import __version__
-from mapless.cli import main
+from mapless.cli import apply_overrides, build_parser, main
+from mapless.config import TINY
 from mapless.eval.runner import METRICS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -363,7 +364,6 @@ def test_gt_policy_needs_a_valid_checkpoint_of_the_same_preset(tmp_path, capsys)
 def test_policy_train_refuses_another_networks_checkpoint_before_generating_episodes(tmp_path, capsys):
     import torch
 
-    from mapless.config import TINY
     from mapless.policy.model import CHECKPOINT_FORMAT, build_policy
 
     out = tmp_path / "ppo"
@@ -398,9 +398,7 @@ def test_policy_train_refuses_a_checkpoint_of_another_preset(tmp_path, capsys):
 def _untrained_vo_checkpoint(path: Path) -> Path:
     import torch
 
-    from mapless.config import TINY
-    from mapless.vo.model import VOModel
-    from mapless.vo.model import CHECKPOINT_FORMAT
+    from mapless.vo.model import CHECKPOINT_FORMAT, VOModel
 
     state = {"format": CHECKPOINT_FORMAT, "model": VOModel(TINY.vo).state_dict(), "optimizer": {},
              "config": TINY.to_dict(), "epoch": 0, "batches_done": 0, "step": 0, "best_val_loss": float("inf"),
@@ -543,3 +541,12 @@ def test_a_mistyped_procedural_scene_id_says_what_is_wrong(tmp_path, capsys, sid
     assert main(["scenes", "show", sid, "--preset", "tiny", "--out", str(tmp_path / "s.png")]) == 2
     assert_one_error_line(capsys, sid, "not a scene file, nor a procedural house", *words)
     assert not (tmp_path / "s.png").exists()
+
+
+def test_policy_train_flags_override_their_config_fields():
+    args = build_parser().parse_args(["policy", "train", "--preset", "tiny", "--stage", "ppo", "--out", "x",
+                                      "--entropy-coef", "0.002", "--lr", "5e-5", "--linear-lr-decay",
+                                      "--num-envs", "4", "--envs-per-worker", "2"])
+    tc = apply_overrides(TINY, args).policy_train
+    assert (tc.entropy_coef, tc.lr, tc.linear_lr_decay, tc.num_envs, tc.envs_per_worker) == (0.002, 5e-5, True, 4, 2)
+    assert apply_overrides(TINY, build_parser().parse_args(["policy", "train", "--stage", "ppo", "--out", "x"])) == TINY
