@@ -306,11 +306,12 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
               file=sys.stderr)
-        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True)
+        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True,
+                                           graph_cache=args.graph_cache)
         if path is not None:
             save_episodes(episodes, path)
     summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
-                           max_updates=args.max_updates, scenes_dir=args.scenes_dir)
+                           max_updates=args.max_updates, scenes_dir=args.scenes_dir, graph_cache=args.graph_cache)
     _print_run_summary(summary)
     return _signal_exit("policy train", summary)
 
@@ -554,6 +555,9 @@ COMMANDS = [
         arg("--allow-outside-scenes-dir", action="store_true",
             help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
         arg("--max-updates", type=positive_int, default=None, help="stop (checkpointed) after this many updates"),
+        arg("--graph-cache", default=None,
+            help="folder that keeps each house's geodesic graph (built once, ~1 s of CPU, then read by every env "
+                 "and later run that enters the house; content-keyed, so safe to share)"),
         config_arg("--checkpoint-every", "policy_train.checkpoint_every", "updates between checkpoints",
                    type=positive_int),
         config_arg("--beta-start", "policy_train.dagger_beta_start", "dagger: expert probability at the start",

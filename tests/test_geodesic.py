@@ -231,3 +231,42 @@ def test_the_pocket_field_matches_a_dijkstra_per_query_and_first_vertex_per_cell
         want = _naive_via_cells(nav, field_, p, row, col)
         assert got[1] == want[1] and got[0] == pytest.approx(want[0], abs=1e-9)
         assert math.isfinite(got[0])  # on the goal's island
+
+
+def test_graph_cache_reads_back_the_built_graph_and_rebuilds_what_it_cannot_trust(tmp_path, monkeypatch):
+    from dataclasses import fields, replace
+
+    from mapless.config import TINY
+
+    sid = "procedural/apartment/1100001"
+    built = load_scene(sid, TINY, graph_cache=tmp_path).navgrid.corner_graph()
+    files = list(tmp_path.glob("*.npz"))
+    assert len(files) == 1
+    reference = load_scene(sid, TINY).navgrid.corner_graph()  # no cache
+    for graph in (built, geodesic.load_corner_graph(files[0])):
+        for f in fields(geodesic.CornerGraph):
+            got, want = getattr(graph, f.name), getattr(reference, f.name)
+            assert got.dtype == want.dtype and np.array_equal(got, want), f.name
+
+    real_build = geodesic.build_corner_graph
+
+    def must_not_build(*args, **kwargs):
+        raise AssertionError("built although the cache holds the graph")
+
+    plain = load_scene(sid, TINY).navgrid
+    goal, start = plain.sample_navigable(np.random.default_rng(0)), plain.sample_navigable(np.random.default_rng(1))
+    want = plain.geodesic_distance(start, goal)
+    assert math.isfinite(want)
+    monkeypatch.setattr(geodesic, "build_corner_graph", must_not_build)
+    assert load_scene(sid, TINY, graph_cache=tmp_path).navgrid.geodesic_distance(start, goal) == want
+
+    monkeypatch.setattr(geodesic, "build_corner_graph", real_build)
+    files[0].write_bytes(files[0].read_bytes()[:1000])  # a torn file (the writes are atomic; a disk may still fail)
+    assert geodesic.load_corner_graph(files[0]) is None
+    rebuilt = load_scene(sid, TINY, graph_cache=tmp_path).navgrid.corner_graph()
+    assert np.array_equal(rebuilt.served_idx, reference.served_idx)
+    assert geodesic.load_corner_graph(files[0]) is not None  # rewritten whole
+
+    other = replace(TINY, navgrid=replace(TINY.navgrid, clearance_m=0.25))  # other geometry: its own entry
+    load_scene(sid, other, graph_cache=tmp_path).navgrid.corner_graph()
+    assert len(list(tmp_path.glob("*.npz"))) == 2

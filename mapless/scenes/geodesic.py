@@ -32,13 +32,19 @@ support its corner polygon there, given as a centre and half-width (radians).
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import io
 import math
-from dataclasses import dataclass
+import zipfile
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from mapless.atomic import atomic_write_bytes
 from mapless.scenes.planar import pair_hits, wrap_half_turn
 
 NODE_MARGIN_M = 1e-4
@@ -319,6 +325,54 @@ def build_corner_graph(segs: np.ndarray, radius: float, step: float, lattice: La
     ptr, idx = served_cells(nodes, mid, half, segs, shrunk, lattice)
     return CornerGraph(nodes=nodes, cone_mid=mid, cone_half=half, edges=edges, lengths=lengths,
                        served_ptr=ptr, served_idx=idx)
+
+
+# ------------------------------------------------------------------------------------------------ disk cache
+GRAPH_CACHE_FORMAT = 1
+"""Version of the cached graph files' layout (``save_corner_graph``); part of every cache key."""
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> bytes:
+    """A digest of the source that builds a corner graph (this module, planar, navgrid): a changed algorithm
+    gives new cache keys, so no stale graph is ever read."""
+    from mapless.scenes import navgrid, planar
+
+    h = hashlib.sha256()
+    for module in (navgrid, planar):
+        h.update(Path(module.__file__).read_bytes())
+    h.update(Path(__file__).read_bytes())
+    return h.digest()
+
+
+def corner_graph_key(*arrays: np.ndarray, values: tuple[float, ...]) -> str:
+    """Content key of a corner graph: the hex sha256 of its inputs (``arrays``, e.g. segments and cell classes,
+    their shapes and dtypes; ``values``, e.g. clearance and step), the cache format and the building code."""
+    h = hashlib.sha256(f"{GRAPH_CACHE_FORMAT} {values!r}".encode())
+    h.update(_code_digest())
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_corner_graph(graph: CornerGraph, path: str | Path) -> None:
+    """Write ``graph`` to ``path`` (an uncompressed ``.npz``, atomically; its folder is created)."""
+    buf = io.BytesIO()
+    np.savez(buf, **{f.name: getattr(graph, f.name) for f in fields(CornerGraph)})
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_corner_graph(path: str | Path) -> CornerGraph | None:
+    """The graph ``save_corner_graph`` wrote to ``path``; None when the file is missing or unreadable (a cache
+    entry is rebuilt, never trusted half-written)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return CornerGraph(**{f.name: data[f.name] for f in fields(CornerGraph)})
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
 
 
 # ------------------------------------------------------------------------------------------------ per goal

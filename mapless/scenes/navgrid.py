@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -70,6 +71,9 @@ class NavGrid:
     """Distance the agent's centre keeps from every segment, metres."""
     corner_step_deg: float = 15.0
     """Angular step of the corner polygons of the geodesic graph (``NavGridConfig.corner_step_deg``)."""
+    graph_cache: str | Path | None = None
+    """Folder of built corner graphs (``geodesic.save_corner_graph``), found by a content key of this grid's
+    geometry and the building code; None builds the graph in memory only."""
     navigable: np.ndarray = field(init=False)
     """(rows, cols) bool: the cell centre is navigable."""
     islands: np.ndarray = field(init=False)
@@ -303,10 +307,22 @@ class NavGrid:
         return geodesic.Lattice(origin=self.origin, cell_m=self.cell_m, usable=self._cell_class != BLOCKED)
 
     def corner_graph(self) -> geodesic.CornerGraph:
-        """The visibility graph over the navigable area's corners (built on first use, then kept)."""
+        """The visibility graph over the navigable area's corners (built on first use, then kept; with
+        ``graph_cache``, read from there when a previous build of the same geometry and code left it)."""
+        if self._graph is not None:
+            return self._graph
+        path = None
+        if self.graph_cache is not None:
+            key = geodesic.corner_graph_key(self.segments, self._cell_class, self.floor, self.obstacles,
+                                            values=(self.clearance_m, self.corner_step_deg, self.cell_m,
+                                                    *self.origin))
+            path = Path(self.graph_cache) / f"{key}.npz"
+            self._graph = geodesic.load_corner_graph(path)
         if self._graph is None:
             self._graph = geodesic.build_corner_graph(self.segments, self.clearance_m,
                                                       math.radians(self.corner_step_deg), self._lattice(), self._clear)
+            if path is not None:
+                geodesic.save_corner_graph(self._graph, path)
         return self._graph
 
     def distance_field(self, goal: np.ndarray) -> geodesic.GoalField:
@@ -404,11 +420,13 @@ def build_navgrid(
     cfg: NavGridConfig,
     floor_y: float | None = None,
     source: str = "mesh",
+    graph_cache: str | Path | None = None,
 ) -> NavGrid:
     """Slice ``mesh`` into the navigation grid of one floor level (``cfg.clearance_m`` from every obstacle).
 
     ``floor_y`` picks the level (e.g. an episode's start height); None takes the level with the largest walkable
-    floor area. ``source`` names the mesh in errors. Raises NavGridError if there is no walkable floor.
+    floor area. ``source`` names the mesh in errors. ``graph_cache``: ``NavGrid.graph_cache``. Raises
+    NavGridError if there is no walkable floor.
     """
     tris = mesh.triangles
     if len(tris) == 0:
@@ -445,7 +463,8 @@ def build_navgrid(
     walls = _obstacle_segments(band)
     segments = np.concatenate([walls, _floor_edge_segments(floor, origin, h, walls)])
     grid = NavGrid(origin=origin, cell_m=h, floor_y=float(floor_y), floor=floor, obstacles=obstacles,
-                   segments=segments, clearance_m=cfg.clearance_m, corner_step_deg=cfg.corner_step_deg)
+                   segments=segments, clearance_m=cfg.clearance_m, corner_step_deg=cfg.corner_step_deg,
+                   graph_cache=graph_cache)
     if not grid.navigable.any():
         raise NavGridError(f"{source}: no floor area wide enough to keep {cfg.clearance_m} m from every obstacle")
     return grid
