@@ -117,6 +117,9 @@ EPISODES = [
         help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
     arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
 ]
+MAX_EPISODE_STEPS = config_arg("--max-episode-steps", "task.max_episode_steps",
+                               "end an episode after this many steps (default: the task's 500, PointNav's; fewer "
+                               "for a quick look, which changes Success and SPL)", type=positive_int)
 MESH = [arg("--floor-y", type=float, default=None, help="floor height for meshes (default: the largest floor)"),
         arg("--z-up", action="store_true", help="the mesh is z-up (rotate it to Habitat's y-up)")]
 ODOMETRY = arg("--odometry", default=None, choices=("learned", "geometric", "fused"),
@@ -526,6 +529,7 @@ COMMANDS = [
         arg("--out", default="outputs/demo", help="output folder (default: outputs/demo)"),
         arg("--vo-checkpoint", default=None, help="VO checkpoint (default: the shipped one)"),
         arg("--policy-checkpoint", default=None, help="policy checkpoint (default: the shipped one)"),
+        MAX_EPISODE_STEPS,
     ], cmd_demo),
     Command(("eval",), "evaluate an agent on an episode set", [
         PRESET, *EPISODES,
@@ -542,6 +546,7 @@ COMMANDS = [
         arg("--json", default="-", help="result JSON path (default: '-', stdout)"),
         arg("--figures", default=None, help="folder for top-down maps (default: next to --json)"),
         arg("--seed", type=non_negative_int, default=0, help="episode i runs with seed + i (default: 0)"),
+        MAX_EPISODE_STEPS,
     ], cmd_eval),
     Command(("policy", "train"), "bc / dagger / ppo stage of the policy (resumable, torchrun-able)", [
         *TRAIN_COMMON,

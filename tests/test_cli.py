@@ -188,8 +188,10 @@ def test_demo_runs_the_vo_agent_with_given_checkpoints(tmp_path, capsys):
                  "--episodes-file", str(tmp_path / "train.json.gz")]) == 0
     vo = _untrained_vo_checkpoint(tmp_path / "vo.pt")
     assert main(["demo", "--preset", "tiny", "--episodes", "1", "--out", str(tmp_path / "demo"),
-                 "--vo-checkpoint", str(vo), "--policy-checkpoint", str(out / "last.pt")]) == 0
+                 "--vo-checkpoint", str(vo), "--policy-checkpoint", str(out / "last.pt"),
+                 "--max-episode-steps", "40"]) == 0  # an untrained policy would walk the task's 500 steps
     result = strict_json((tmp_path / "demo" / "result.json").read_text())
+    assert result["episodes"][0]["steps"] <= 40 and result["config"]["task"]["max_episode_steps"] == 40
     assert result["agent"] == "vo-fused-tta" and "localization_error_m" in result["episodes"][0]  # demo: fused
     assert result["odometry"] == {"kind": "fused", "tta": True, "calibration": "fit", "beyond_paper": True}
     from PIL import Image
@@ -419,8 +421,9 @@ def test_eval_vo_agent_reports_localization_error_and_gt_has_none(tmp_path, caps
                                ("vo", ["--vo-checkpoint", str(vo), "--tta"], "vo-fused-tta")):
         path = tmp_path / f"{name}.json"
         assert main(["eval", "--preset", "tiny", "--agent", agent, "--policy-checkpoint", str(out / "last.pt"),
-                     *extra, "--episodes", "2", "--json", str(path)]) == 0
+                     *extra, "--episodes", "2", "--json", str(path), "--max-episode-steps", "60"]) == 0
         result = strict_json(path.read_text())
+        assert max(e["steps"] for e in result["episodes"]) <= 60
         errors = [e["localization_error_m"] for e in result["episodes"]]
         assert "localization_error_m" in result["aggregate"]
         if agent == "gt-policy":
