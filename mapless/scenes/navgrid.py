@@ -313,7 +313,8 @@ class NavGrid:
             return self._graph
         path = None
         if self.graph_cache is not None:
-            key = geodesic.corner_graph_key(self.segments, self._cell_class, self.floor, self.obstacles,
+            # exactly what the build reads: the segments, the cell classes (``_lattice``, ``_clear``), the grid
+            key = geodesic.corner_graph_key(self.segments, self._cell_class,
                                             values=(self.clearance_m, self.corner_step_deg, self.cell_m,
                                                     *self.origin))
             path = Path(self.graph_cache) / f"{key}.npz"
