@@ -86,3 +86,23 @@ def test_the_structure_checks_can_fail():
     tree = ast.parse("def f():\n" + "    x = 1\n" * 120)
     node = tree.body[0]
     assert node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+
+
+WORKER_MODULES = ("mapless.task.vector_env", "mapless.vo.shards", "mapless.cli")
+"""What a spawned env or collection worker (or the CLI before it dispatches) imports: none may load torch or
+trimesh at import time (~1.4 s and ~0.8 s of start-up per process)."""
+HEAVY_PACKAGES = ("torch", "trimesh")
+
+
+def test_env_and_collection_workers_start_without_torch_or_trimesh():
+    import subprocess
+    import sys
+
+    code = (f"import sys\nfor m in {WORKER_MODULES!r}: __import__(m)\n"
+            f"print(','.join(p for p in {HEAVY_PACKAGES!r} if p in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"importing {WORKER_MODULES} loads {out.stdout.strip()}"
+    # the check can fail: a module that does import torch at its top is seen
+    probe = subprocess.run([sys.executable, "-c", code.replace(repr(WORKER_MODULES), "('mapless.vo.model',)")],
+                           capture_output=True, text=True, check=True)
+    assert "torch" in probe.stdout

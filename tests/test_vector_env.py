@@ -162,7 +162,7 @@ with VectorPointNavEnv(config, [episodes[:2], episodes[2:]], sensors=False) as v
     venv.reset(seed=0)
     venv.timeout_s = 2.0  # after the workers' start-up (imports, scenes), which takes longer
     print("ready", flush=True)
-    end = time.monotonic() + 8.0
+    end = time.monotonic() + 6.0  # the test stops the group from 0.5 s to 4.5 s: 1.5 s of stepping after
     steps = 0
     while time.monotonic() < end:
         venv.step(np.array([1, 2]))

@@ -40,14 +40,17 @@ import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 from PIL import Image
 
 from mapless.atomic import atomic_write_bytes
 from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
+
+if TYPE_CHECKING:  # trimesh (~0.8 s to import, with scipy and networkx) loads only when a mesh file is read or written
+    import trimesh
 
 SUPPORTED_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 MAX_LAYERS = 256
@@ -98,6 +101,8 @@ def load_mesh(path: str | Path, *, z_up: bool = False, texture_px: int = 512) ->
             json.loads(path.read_bytes())
         except (ValueError, OSError) as err:
             raise MeshError(f"{path}: not a readable mesh (invalid glTF JSON: {err})") from err
+    import trimesh
+
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
         parts, images = _collect_parts(scene, z_up=z_up, texture_px=texture_px)
@@ -121,6 +126,8 @@ def load_mesh(path: str | Path, *, z_up: bool = False, texture_px: int = 512) ->
 
 def _collect_parts(scene: trimesh.Scene, *, z_up: bool, texture_px: int) -> tuple[list[_Part], list[np.ndarray]]:
     """Bake every triangle geometry of ``scene`` into world parts; images come back resized and de-duplicated."""
+    import trimesh
+
     images: list[np.ndarray] = []
     by_id: dict[int, tuple[Image.Image, int]] = {}  # id(image) -> (the image, kept alive so ids stay unique; index)
     by_hash: dict[bytes, int] = {}
@@ -164,6 +171,8 @@ def _collect_parts(scene: trimesh.Scene, *, z_up: bool, texture_px: int) -> tupl
 
 def _material(visual, n: int) -> tuple[np.ndarray, np.ndarray, Image.Image | None, np.ndarray | None]:
     """(uvs (n, 2) glTF convention, tint (n, 3), texture image or None, per-face colours (F, 3) or None)."""
+    import trimesh
+
     uvs = np.zeros((n, 2), np.float32)
     if isinstance(visual, trimesh.visual.TextureVisuals):
         material = visual.material
@@ -247,6 +256,8 @@ def save_mesh_glb(mesh: SceneMesh, path: str | Path) -> None:
     path = Path(path)
     if len(mesh.faces) == 0:
         raise MeshError(f"{path}: cannot save a mesh with no faces")
+    import trimesh
+
     faces = mesh.faces.astype(np.int64)
     face_layer = mesh.layers[faces[:, 0]].astype(np.int64)
     scene = trimesh.Scene()

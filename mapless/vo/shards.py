@@ -90,7 +90,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from mapless import __version__
@@ -281,6 +280,8 @@ def _layout(config: Config) -> dict[str, Any]:
 
 
 def _versions() -> dict[str, str]:
+    import torch  # here, not at the top: a spawned collection worker never needs it (~1.4 s less per worker)
+
     return {"mapless": __version__, "numpy": np.__version__, "torch": torch.__version__,
             "python": sys.version.split()[0], "zlib": zlib.ZLIB_RUNTIME_VERSION}
 
