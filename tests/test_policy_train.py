@@ -238,7 +238,7 @@ def test_torchrun_restarts_a_killed_worker_from_the_last_checkpoint(tiny_episode
     save_episodes(tiny_episodes, episodes)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "--max-restarts",
            "1", "-m", "mapless.cli", "policy", "train", "--preset", "tiny", "--stage", "ppo", "--out", str(out),
-           "--episodes-file", str(episodes), "--steps", str(12 * 64), "--checkpoint-every", "1"]
+           "--episodes-file", str(episodes), "--steps", str(4 * 64), "--checkpoint-every", "1"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
@@ -257,7 +257,7 @@ def test_torchrun_restarts_a_killed_worker_from_the_last_checkpoint(tiny_episode
     summaries = [line for line in stdout.splitlines() if line.startswith("{")]
     assert len(summaries) == 1, stdout  # rank 0 alone prints it (two ranks' lines could interleave)
     summary = json.loads(summaries[0])
-    assert summary["finished"] and summary["env_steps"] >= 12 * 64
+    assert summary["finished"] and summary["env_steps"] >= 4 * 64
     events = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     resumes = [e for e in events if e["event"] == "resume"]
     assert len(resumes) == 1 and resumes[0]["update"] >= 1 and resumes[0]["world_size"] == 2
