@@ -153,10 +153,14 @@ def test_noisy_collision_pair_is_about_zero():
     assert math.hypot(est.motion[0], est.motion[2]) < 0.01 and abs(est.motion[3]) < math.radians(0.1)
 
 
+def _no_retry(config):
+    return replace(config, odometry=replace(config.odometry, gate_retry=False))
+
+
 def test_a_far_off_prior_does_not_jump(clean_renderer):
     """A prior 10 cm and 3 deg off converges to the truth. One 1.3 m and 40 deg off lies where the depth has only
-    wrong matches: whatever the ICP finds, the estimate never leaves the gate (8 prior sds, the forward step's
-    collision allowance included)."""
+    wrong matches: whatever the ICP finds from it, the estimate never leaves the gate (8 prior sds, the forward
+    step's collision allowance included), or, where a gate was met, the retry with the widened prior found the truth."""
     action, motion = MOTIONS[0]
     before, after = _pair(clean_renderer, room(), motion)
     near = motion + np.array([0.08, 0.0, -0.06, math.radians(3.0)])
@@ -165,27 +169,79 @@ def test_a_far_off_prior_does_not_jump(clean_renderer):
     assert est.status == "icp"
     np.testing.assert_allclose(est.motion, motion, atol=2e-3)
     far = motion + np.array([1.0, 0.0, 0.8, math.radians(40.0)])
-    for sd in (0.01, 0.05, 0.2):
-        covariance = np.eye(3) * sd**2
-        est = FusedOdometry(_FixedPrior(far, covariance), CLEAN, IDENTITY).estimate(before, after, action)
-        gate = covariance + np.diag([0.0, CPU.odometry.collision_sd_m**2, 0.0])
-        delta = (est.motion - far)[[0, 2, 3]]
-        assert delta @ np.linalg.solve(gate, delta) <= CPU.odometry.gate_sigmas**2
-        assert np.all(np.isfinite(est.motion))
+    for config in (_no_retry(CLEAN), CLEAN):
+        for sd in (0.01, 0.05, 0.2):
+            covariance = np.eye(3) * sd**2
+            est = FusedOdometry(_FixedPrior(far, covariance), config, IDENTITY).estimate(before, after, action)
+            assert np.all(np.isfinite(est.motion))
+            if est.status == "retry:icp":
+                assert config.odometry.gate_retry
+                np.testing.assert_allclose(est.motion, motion, atol=2e-3)
+                continue
+            gate = covariance + np.diag([0.0, CPU.odometry.collision_sd_m**2, 0.0])
+            delta = (est.motion - far)[[0, 2, 3]]
+            assert delta @ np.linalg.solve(gate, delta) <= CPU.odometry.gate_sigmas**2
 
 
 def test_a_confident_prior_far_from_the_depth_is_gated(clean_renderer):
-    """A prior 15 cm off with 1 cm sd: the depth moves the estimate over 10 sd away, beyond the gate (8), so the
-    prior comes back as it was (status 'prior:gate'); the same prior with 5 cm sd is corrected."""
+    """A prior 15 cm off with 1 cm sd: the depth moves the estimate over 10 sd away, beyond the gate (8). Without
+    the retry the prior comes back as it was (status 'prior:gate'); with it (the default) the ICP from the same
+    prior widened by the actuation noise passes its gate and is taken ('retry:icp'), the truth. The same prior with
+    5 cm sd is corrected at once."""
     action, motion = MOTIONS[0]
     before, after = _pair(clean_renderer, room(), motion)
     prior_motion = motion + np.array([0.15, 0.0, 0.0, 0.0])
-    tight = FusedOdometry(_FixedPrior(prior_motion, np.eye(3) * 0.01**2), CLEAN, IDENTITY)
+    tight = FusedOdometry(_FixedPrior(prior_motion, np.eye(3) * 0.01**2), _no_retry(CLEAN), IDENTITY)
     est = tight.estimate(before, after, action)
     assert est.status == "prior:gate"
     np.testing.assert_array_equal(est.motion, prior_motion)
+    est = FusedOdometry(_FixedPrior(prior_motion, np.eye(3) * 0.01**2), CLEAN, IDENTITY).estimate(
+        before, after, action)
+    assert est.status == "retry:icp"
+    np.testing.assert_allclose(est.motion, motion, atol=2e-3)
     loose = FusedOdometry(_FixedPrior(prior_motion, np.eye(3) * 0.05**2), CLEAN, IDENTITY)
-    np.testing.assert_allclose(loose.estimate(before, after, action).motion, motion, atol=2e-3)
+    est = loose.estimate(before, after, action)
+    assert est.status == "icp"
+    np.testing.assert_allclose(est.motion, motion, atol=2e-3)
+
+
+def test_a_gated_step_is_retried_once_with_the_prior_widened_by_the_actuation_noise(monkeypatch):
+    """The retry starts at the VO's estimate (dy set to 0) with its covariance plus the actuation noise's, gates with
+    that plus the collision allowance, and is taken only when it passes; otherwise the VO's estimate comes back with
+    'prior:gate'. With ``gate_retry`` off there is no second ICP."""
+    from mapless.odometry.geometric import IcpRefiner, collision_allowance
+
+    vo_motion, vo_cov = np.array([0.01, 0.2, -0.24, 0.05]), np.diag([0.02**2, 0.015**2, 0.01**2])
+    calls = []
+
+    def fake_refine(outcomes):
+        def refine(self, before, after, prior, gate_covariance):
+            calls.append((prior.motion.copy(), prior.covariance.copy(), gate_covariance.copy()))
+            status = outcomes[len(calls) - 1]
+            if status == "icp":
+                return OdometryEstimate(np.array([0.0, 0.0, -0.25, 0.001]), np.eye(3) * 1e-6, "icp")
+            return OdometryEstimate(prior.motion, prior.covariance, status)
+        return refine
+
+    action = MOVE_FORWARD
+    actuation = action_prior(action, CPU.motion, CPU.actuation, CPU.odometry.collision_sd_m)
+    for outcomes, status in ((["prior:gate", "icp"], "retry:icp"), (["prior:gate", "prior:gate"], "prior:gate"),
+                             (["icp"], "icp")):
+        calls.clear()
+        monkeypatch.setattr(IcpRefiner, "refine", fake_refine(outcomes))
+        est = FusedOdometry(_FixedPrior(vo_motion, vo_cov), CPU, IDENTITY).estimate({}, {}, action)
+        assert est.status == status and len(calls) == len(outcomes)
+        if status == "prior:gate":
+            np.testing.assert_array_equal(est.motion, [0.01, 0.0, -0.24, 0.05])
+        if len(calls) == 2:
+            start, prior_cov, gate = calls[1]
+            np.testing.assert_array_equal(start, [0.01, 0.0, -0.24, 0.05])
+            np.testing.assert_allclose(prior_cov, vo_cov + actuation.covariance)
+            np.testing.assert_allclose(gate, prior_cov + collision_allowance(action, CPU.odometry.collision_sd_m))
+    calls.clear()
+    monkeypatch.setattr(IcpRefiner, "refine", fake_refine(["prior:gate"]))
+    est = FusedOdometry(_FixedPrior(vo_motion, vo_cov), _no_retry(CPU), IDENTITY).estimate({}, {}, action)
+    assert est.status == "prior:gate" and len(calls) == 1
 
 
 def test_unusable_priors(clean_renderer):

@@ -12,7 +12,9 @@ keep the prior's value. Both fall back to their prior, never NaN, when the ICP c
   MOVE_FORWARD the sd along the heading also holds ``collision_sd_m`` (``collision_allowance``: a collision stops
   the step anywhere between 0 and forward_m, which a prior of the commanded step does not expect). The action
   prior carries that allowance itself; for the fused odometry it widens only the gate, not the MAP prior (the
-  learned VO's measured covariance already holds its errors on collisions).
+  learned VO's measured covariance already holds its errors on collisions). A gated fused step is retried once with
+  the VO's covariance widened by the actuation noise's (``OdometryConfig.gate_retry``; status 'retry:icp' when the
+  retry passes its own, as widened, gate).
 
 A collision (no or truncated motion) is then measured like any other motion where the walls constrain it.
 """
@@ -170,4 +172,16 @@ class FusedOdometry:
             est = self.icp.refine(before, after, fallback, fallback.covariance)
             return OdometryEstimate(est.motion, est.covariance, "action:" + est.status)
         gate = covariance + collision_allowance(action, c.odometry.collision_sd_m)
-        return self.icp.refine(before, after, OdometryEstimate(motion, covariance, first.status), gate)
+        est = self.icp.refine(before, after, OdometryEstimate(motion, covariance, first.status), gate)
+        if est.status != "prior:gate" or not c.odometry.gate_retry:
+            return est
+        # The walls pulled the estimate farther from the VO's than its covariance allows: the VO may be the one
+        # that is wrong (a heading off by many of its sds happens). Retry from the VO's estimate with its
+        # covariance widened by the actuation noise's (what the step can physically be), so the walls can correct
+        # what they constrain (mostly the heading) and the VO keeps what they do not.
+        wide = covariance + fallback.covariance
+        retry = self.icp.refine(before, after, OdometryEstimate(motion, wide, first.status),
+                                wide + collision_allowance(action, c.odometry.collision_sd_m))
+        if retry.status == "icp":
+            return OdometryEstimate(retry.motion, retry.covariance, "retry:icp")
+        return est
