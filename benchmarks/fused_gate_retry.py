@@ -20,14 +20,14 @@ from dataclasses import replace
 import numpy as np
 
 from mapless.actions import STOP
-from mapless.agent import AgentSpec
+from mapless.agent import same_camera
 from mapless.config import get_preset
-from mapless.odometry.geometric import FusedOdometry
+from mapless.odometry.geometric import PLANAR, FusedOdometry
+from mapless.odometry.learned import LearnedOdometry
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import generate_split_episodes
 from mapless.task.oracles import HeuristicPlanner
-
-PLANAR = [0, 2, 3]
+from mapless.vo.model import load_vo_checkpoint
 
 
 def _errors(motion: np.ndarray, truth: np.ndarray) -> list[float]:
@@ -40,18 +40,18 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=150)
     parser.add_argument("--split", default="val")
     parser.add_argument("--preset", default="cpu")
-    parser.add_argument("--policy-checkpoint", default="mapless/checkpoints/policy_cpu.pt")
     parser.add_argument("--vo-checkpoint", default="mapless/checkpoints/vo_cpu.pt")
     args = parser.parse_args()
     base = get_preset(args.preset)
     without = replace(base, odometry=replace(base.odometry, gate_retry=False))
     with_retry = replace(base, odometry=replace(base.odometry, gate_retry=True))
     episodes = generate_split_episodes(args.split, args.episodes, base)
-    spec = AgentSpec("vo", without, policy_checkpoint=args.policy_checkpoint, vo_checkpoint=args.vo_checkpoint,
-                     tta=True)
+    vo, trained = load_vo_checkpoint(args.vo_checkpoint)
+    same_camera(args.vo_checkpoint, trained, base)
+    learned = LearnedOdometry(vo, without, tta=True)
+    fused = FusedOdometry(learned, without)
+    retrying = FusedOdometry(learned, with_retry, fused.icp.calibration)
     env = PointNavEnv(without, episodes, sensors=True, source="procedural")
-    fused = spec.make_odometry(env)
-    retrying = FusedOdometry(fused.prior, with_retry, fused.icp.calibration)
     planner = HeuristicPlanner(env)
     steps, statuses, gated = 0, {}, []
     try:
@@ -79,21 +79,20 @@ def main() -> None:
         env.close()
     taken = [g for g in gated if g["retry_status"] == "retry:icp"]
 
-    def median(rows, key, index):
-        return round(statistics.median(abs(r[key][index]) for r in rows), 3) if rows else None
-
     def translation(r, key):
         return float(np.hypot(r[key][0], r[key][1]))
+
+    def median(size):  # over the taken retries, of size(row, 'vo_error' | 'retry_error'), both ways
+        return {name: round(statistics.median(size(r, f"{name}_error") for r in taken), 3) if taken else None
+                for name in ("vo", "retry")}
 
     print(json.dumps({
         "split": args.split, "episodes": len(episodes), "fused_steps": steps, "statuses": statuses,
         "gated": len(gated), "retry_taken": len(taken),
         "retry_heading_better": sum(abs(r["retry_error"][2]) < abs(r["vo_error"][2]) for r in taken),
         "retry_translation_better": sum(translation(r, "retry_error") < translation(r, "vo_error") for r in taken),
-        "median_abs_dyaw_crad": {"vo": median(taken, "vo_error", 2), "retry": median(taken, "retry_error", 2)},
-        "median_translation_cm": {
-            "vo": round(statistics.median(translation(r, "vo_error") for r in taken), 3) if taken else None,
-            "retry": round(statistics.median(translation(r, "retry_error") for r in taken), 3) if taken else None},
+        "median_abs_dyaw_crad": median(lambda r, key: abs(r[key][2])),
+        "median_translation_cm": median(translation),
         "steps_gated": gated,
     }, indent=1))
 

@@ -171,8 +171,8 @@ class FusedOdometry:
         if not (np.all(np.isfinite(motion)) and np.all(np.isfinite(covariance))):
             est = self.icp.refine(before, after, fallback, fallback.covariance)
             return OdometryEstimate(est.motion, est.covariance, "action:" + est.status)
-        gate = covariance + collision_allowance(action, c.odometry.collision_sd_m)
-        est = self.icp.refine(before, after, OdometryEstimate(motion, covariance, first.status), gate)
+        allowance = collision_allowance(action, c.odometry.collision_sd_m)
+        est = self.icp.refine(before, after, OdometryEstimate(motion, covariance, first.status), covariance + allowance)
         if est.status != "prior:gate" or not c.odometry.gate_retry:
             return est
         # The walls pulled the estimate farther from the VO's than its covariance allows: the VO may be the one
@@ -180,8 +180,7 @@ class FusedOdometry:
         # covariance widened by the actuation noise's (what the step can physically be), so the walls can correct
         # what they constrain (mostly the heading) and the VO keeps what they do not.
         wide = covariance + fallback.covariance
-        retry = self.icp.refine(before, after, OdometryEstimate(motion, wide, first.status),
-                                wide + collision_allowance(action, c.odometry.collision_sd_m))
+        retry = self.icp.refine(before, after, OdometryEstimate(motion, wide, first.status), wide + allowance)
         if retry.status == "icp":
             return OdometryEstimate(retry.motion, retry.covariance, "retry:icp")
         return est
