@@ -140,9 +140,16 @@ class NavGridConfig:
     is replaced by a circumscribed polygon with steps of at most this angle; a path around a corner is then longer
     than the exact arc by at most tan(s/2)/(s/2) - 1 of the arc's length (0.6 % at 15 deg: 2 mm per 90 deg turn)."""
 
+    outline_tolerance_m: float = 0.005
+    """The obstacle outline (the union of the height band's x-z footprints, ``mapless.scenes.outline``) is
+    simplified within this distance: a scan's noise and a furnished mesh's tessellation collapse into the few
+    vertices of the free space's shape, and clearances hold to this tolerance. 0 keeps every vertex."""
+
     def __post_init__(self) -> None:
         if not self.cell_m > 0 or not self.clearance_m > 0:
             raise ValueError(f"navgrid cell_m={self.cell_m} and clearance_m={self.clearance_m} must be > 0")
+        if not 0 <= self.outline_tolerance_m < self.clearance_m / 2:
+            raise ValueError(f"navgrid outline_tolerance_m={self.outline_tolerance_m} outside [0, clearance_m / 2)")
         if not 0 < self.corner_step_deg <= 45:
             raise ValueError(f"navgrid corner_step_deg={self.corner_step_deg} outside (0, 45]")
 

@@ -148,17 +148,38 @@ def _octile_grid_geodesic(nav, a: np.ndarray, b: np.ndarray) -> float:
     return float(dijkstra(graph, directed=False, indices=index[ra, ca])[index[rb, cb]])
 
 
-def test_a_pocket_behind_a_neck_the_graph_cannot_pass_still_gets_a_finite_geodesic():
-    """A random walk in train house 19 (cpu preset) slid through a neck of free space narrower than the corner
-    polygons' approximation: the nodes it then saw had no graph path to the goal, its distance read inf and the
-    progress reward NaN. The cell fallback (``NavGrid._via_cells``) gives the way out through the cells: finite,
-    and between the octile grid geodesic (the naive reference) and that divided by its worst overestimate, up to
-    half a cell at either end."""
-    from mapless.config import CPU
+NECK_M = 0.4015
+"""Width of the pocket's neck: wider than the body needs (2 x 0.20 m), narrower than a corner polygon's radius plus
+the clearance (0.2018 + 0.20 m), so the agent's exact motion passes and the graph cannot; the 1.5 mm strip the
+agent's centre may use holds the column of cell centres at x = 1.725, which joins the two halves' islands."""
+NECK_X = 1.5245
 
-    nav = load_scene("procedural/apartment/19", CPU).navgrid
-    goal = np.array([3.72940391, 0.0, 0.52929149])
-    point = np.array([5.946207240613063, 0.0, 3.567625839744794])
+
+@pytest.fixture(scope="module")
+def pocket():
+    """A 4 x 3 m room split at z = 1.5 by a wall with one 0.4015 m neck (x in [1.5245, 1.926]): the south half is
+    a pocket behind a neck the corner graph cannot pass. (navgrid, a point in the pocket, a goal north of it)."""
+    from mapless.config import AgentConfig, NavGridConfig
+    from mapless.scenes.navgrid import build_navgrid
+    from mapless.scenes.shapes import Material, box, quad, with_textures
+
+    mat = Material(layer=-1)
+    t = 0.1
+    parts = [quad(np.array([(0, 0, 3.0), (4.0, 0, 3.0), (4.0, 0, 0), (0, 0, 0)]), mat)]
+    for x0, z0, x1, z1 in ((-t, -t, 0, 3 + t), (4, -t, 4 + t, 3 + t), (0, -t, 4, 0), (0, 3, 4, 3 + t),
+                           (0, 1.45, NECK_X, 1.55), (NECK_X + NECK_M, 1.45, 4, 1.55)):
+        parts.append(box((x0, 0.0, z0), (x1, 2.5, z1), mat, skip=("-y",)))
+    nav = build_navgrid(with_textures(parts, np.zeros((0, 1, 1, 3), np.uint8)), AgentConfig(), NavGridConfig())
+    return nav, np.array([0.9, 0.0, 0.7]), np.array([3.1, 0.0, 2.4])
+
+
+def test_a_pocket_behind_a_neck_the_graph_cannot_pass_still_gets_a_finite_geodesic(pocket):
+    """An agent slid through a neck of free space narrower than the corner polygons' approximation: the nodes it
+    then saw had no graph path to the goal, its distance read inf and the progress reward NaN (seen in a random
+    walk in a train house). The cell fallback (``NavGrid._via_cells``) gives the way out through the cells:
+    finite, and between the octile grid geodesic (the naive reference) and that divided by its worst
+    overestimate, up to half a cell at either end."""
+    nav, point, goal = pocket
     assert nav.is_navigable(point) and nav.island_of(point) == nav.island_of(goal)
     field_ = nav.distance_field(goal)
     graph = nav.corner_graph()
@@ -201,15 +222,13 @@ def _naive_via_cells(nav, field_, p: np.ndarray, row: int, col: int) -> tuple[fl
     return best, best_vertex
 
 
-def test_the_pocket_field_matches_a_dijkstra_per_query_and_first_vertex_per_cell():
+def test_the_pocket_field_matches_a_dijkstra_per_query_and_first_vertex_per_cell(pocket):
     """The cell fallback is one multi-source Dijkstra per goal (an agent in a pocket asked a ~20k-cell search at
     every step: 0.2-0.5 s a step, seen stalling PPO's env workers for minutes). Its answer at sampled navigable
     points equals the per-query search it replaced, and its vectorised ``first_vertex`` equals the scalar one at
     every navigable centre (to the ulp: np.hypot against math.hypot), ties included."""
-    from mapless.config import CPU
-
-    nav = load_scene("procedural/apartment/19", CPU).navgrid
-    field_ = nav.distance_field(np.array([3.72940391, 0.0, 0.52929149]))
+    nav, _, goal = pocket
+    field_ = nav.distance_field(goal)
     graph, cols = nav.corner_graph(), nav.shape[1]
     flat = np.flatnonzero(nav.navigable.ravel())
     r, c = np.divmod(flat, cols)

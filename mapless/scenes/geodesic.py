@@ -145,8 +145,11 @@ def corner_nodes(segs: np.ndarray, radius: float, step: float) -> tuple[np.ndarr
     j = np.arange(len(arc)) - np.repeat(np.cumsum(n_nodes) - n_nodes, n_nodes)
     delta = (hi - lo)[arc] / m[arc]
     phi = lo[arc] + j * delta
-    rho = radius / np.cos(delta / 2) + NODE_MARGIN_M
-    nodes = pos[arc] + rho[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    # One radius for every node (that of the coarsest step): the chord from the last node of one corner to the
+    # first of the next runs parallel to the straight side between them, so it supports both corner polygons
+    # whatever their angles (with a radius per corner, it would tilt and fail the tangency test of both).
+    rho = radius / math.cos(step / 2) + NODE_MARGIN_M
+    nodes = pos[arc] + rho * np.stack([np.cos(phi), np.sin(phi)], axis=1)
     before = np.where(full[arc] | (j > 0), delta / 2, 0.0)  # normals of the polygon edges meeting at the node
     after = np.where(full[arc] | (j < m[arc]), delta / 2, 0.0)
     return nodes, phi + (after - before) / 2, (after + before) / 2

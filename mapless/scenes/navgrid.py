@@ -34,7 +34,7 @@ from scipy import ndimage
 
 from mapless.config import AgentConfig, NavGridConfig
 from mapless.errors import MaplessError
-from mapless.scenes import geodesic
+from mapless.scenes import geodesic, outline
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.planar import capsule_hit, min_segment_distance, segment_distances
 
@@ -74,6 +74,8 @@ class NavGrid:
     graph_cache: str | Path | None = None
     """Folder of built corner graphs (``geodesic.save_corner_graph``), found by a content key of this grid's
     geometry and the building code; None builds the graph in memory only."""
+    outline_vertices: int = 0
+    """Vertices of the simplified obstacle outline the segments come from (``mapless.scenes.outline``)."""
     navigable: np.ndarray = field(init=False)
     """(rows, cols) bool: the cell centre is navigable."""
     islands: np.ndarray = field(init=False)
@@ -456,16 +458,17 @@ def build_navgrid(
         raise NavGridError(f"{source}: floor spans {fmax - fmin} m, too large for a {h} m grid")
 
     floor = rasterize_triangles(floor_tris[:, :, [0, 2]], origin, h, shape, margin=0.0)
-    lo, hi = floor_y + climb, floor_y + agent.height_m
-    ylo, yhi = tris[:, :, 1].min(axis=1), tris[:, :, 1].max(axis=1)
-    in_band = (yhi > lo) & (ylo < hi) & (area > 0)
-    band = _split_to_band(tris[in_band], ny[in_band], lo, hi)[:, :, [0, 2]]
-    obstacles = rasterize_triangles(band, origin, h, shape, margin=0.5 * h)
-    walls = _obstacle_segments(band)
+    solid = np.nonzero(area > 0)[0]
+    poly, count, origin_tri = outline.clip_to_band(tris[solid], floor_y + climb, floor_y + agent.height_m)
+    fan = poly[:, [0, 1, 2, 0, 2, 3, 0, 3, 4]].reshape(-1, 3, 3)[:, :, [0, 2]]  # rows pad with their last vertex
+    obstacles = rasterize_triangles(fan, origin, h, shape, margin=0.5 * h)
+    footprints = outline.footprints(poly, count, normal[solid[origin_tri]])
+    shape_ = outline.obstacle_outline(footprints, cfg.outline_tolerance_m, cfg.clearance_m)
+    walls = outline.outline_segments(shape_)
     segments = np.concatenate([walls, _floor_edge_segments(floor, origin, h, walls)])
     grid = NavGrid(origin=origin, cell_m=h, floor_y=float(floor_y), floor=floor, obstacles=obstacles,
                    segments=segments, clearance_m=cfg.clearance_m, corner_step_deg=cfg.corner_step_deg,
-                   graph_cache=graph_cache)
+                   graph_cache=graph_cache, outline_vertices=outline.outline_vertex_count(shape_))
     if not grid.navigable.any():
         raise NavGridError(f"{source}: no floor area wide enough to keep {cfg.clearance_m} m from every obstacle")
     return grid

@@ -366,7 +366,7 @@ def _furnish(room: Room, mats: _Materials, cfg: HouseConfig, t: float, rng: np.r
     """Furniture against the walls, free-standing pieces and floor clutter, keeping doorway approaches clear."""
     r = room.rect
     inner = Rect(r.x0 + t / 2, r.z0 + t / 2, r.x1 - t / 2, r.z1 - t / 2)
-    keep_out = [_door_zone(d, t) for d in room.doors]
+    keep_out = [door_zone(d, t) for d in room.doors]
     placed: list[Rect] = []
     parts: list[Part] = []
     pieces = _OFFICE_PIECES if office else _APARTMENT_PIECES
@@ -380,10 +380,10 @@ def _furnish(room: Room, mats: _Materials, cfg: HouseConfig, t: float, rng: np.r
             continue
         w, d, h = rng.uniform(w0, w1), rng.uniform(d0, d1), rng.uniform(h0, h1)
         for _attempt in range(12):
-            fp = _place(inner, w, d, wall, rng)
+            fp = place_footprint(inner, w, d, wall, rng)
             if fp is None:
                 break
-            if any(_overlap(fp, k, 0.0) for k in keep_out) or any(_overlap(fp, k, 0.35) for k in placed):
+            if any(rects_overlap(fp, k, 0.0) for k in keep_out) or any(rects_overlap(fp, k, 0.35) for k in placed):
                 continue
             placed.append(fp)
             parts.extend(_piece_mesh(name, fp, h, mats, rng))
@@ -392,10 +392,10 @@ def _furnish(room: Room, mats: _Materials, cfg: HouseConfig, t: float, rng: np.r
     for _ in range(n_clutter):
         s = rng.uniform(0.15, 0.45)
         for _attempt in range(8):
-            fp = _place(inner, s, s, bool(rng.random() < 0.5), rng)
+            fp = place_footprint(inner, s, s, bool(rng.random() < 0.5), rng)
             if fp is None:
                 break
-            if any(_overlap(fp, k, 0.0) for k in keep_out) or any(_overlap(fp, k, 0.05) for k in placed):
+            if any(rects_overlap(fp, k, 0.0) for k in keep_out) or any(rects_overlap(fp, k, 0.05) for k in placed):
                 continue
             placed.append(fp)
             h = rng.uniform(0.25, 0.7)
@@ -410,7 +410,7 @@ def _furnish(room: Room, mats: _Materials, cfg: HouseConfig, t: float, rng: np.r
     return parts
 
 
-def _door_zone(door: Door, t: float) -> Rect:
+def door_zone(door: Door, t: float) -> Rect:
     """Rectangle in front of and behind a doorway kept free of furniture (1.0 m deep each side)."""
     depth = 1.0 + t / 2
     if door.axis == "x":
@@ -418,11 +418,11 @@ def _door_zone(door: Door, t: float) -> Rect:
     return Rect(door.a - 0.2, door.coord - depth, door.b + 0.2, door.coord + depth)
 
 
-def _overlap(a: Rect, b: Rect, margin: float) -> bool:
+def rects_overlap(a: Rect, b: Rect, margin: float) -> bool:
     return a.x0 < b.x1 + margin and b.x0 < a.x1 + margin and a.z0 < b.z1 + margin and b.z0 < a.z1 + margin
 
 
-def _place(inner: Rect, w: float, d: float, wall: bool, rng: np.random.Generator) -> Rect | None:
+def place_footprint(inner: Rect, w: float, d: float, wall: bool, rng: np.random.Generator) -> Rect | None:
     """A footprint of width w (along the wall) and depth d, against a random wall or free in the room."""
     if wall:
         side = int(rng.integers(4))

@@ -1,0 +1,137 @@
+"""The obstacle outline of one floor level: the scene's geometry in the body's height band as x-z polygons.
+
+Every triangle of the mesh is clipped exactly to the band (``lo``, ``hi``] of heights (``clip_to_band``) and
+projected to x-z; the footprints are unioned into polygons by GEOS (shapely). A footprint with no area (a
+vertical wall face projects to a segment) enters as that segment thickened by ``SLIVER_M`` towards the face's back
+(away from its normal, the side it is seen from), so the visible surface stays exact and a scan's single-sided
+walls bound the free space as a box's walls do. The union's boundary is simplified within
+``NavGridConfig.outline_tolerance_m`` (vertices move at most that far, so the clearance from a surface is exact to
+that tolerance), and holes that cannot hold the agent (no point ``clearance`` from their edge) are filled. The
+result's edges are the obstacle *segments* of ``navgrid``: their count, and so the cost of the clearance tests and
+of the corner graph, follows the outline of the free space (hundreds to a few thousand vertices for a house), not
+the mesh's triangle count (10^5 to 10^6 for a furnished mesh or a scan).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+SLIVER_M = 1e-4
+"""Width of the strip, behind the face, that stands in for a footprint with no area (a vertical face seen from
+above)."""
+SLIVER_AREA_M = 1e-9
+"""Footprints whose area per metre of length is below this are slivers (vertical or nearly so)."""
+
+
+def clip_to_band(tris: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The parts of triangles (N, 3, 3) between heights ``lo`` and ``hi`` (on y), exactly: Sutherland-Hodgman
+    against the two planes, vectorized. Returns (polygons (M, 5, 3) float64, counts (M,), source (M,) int64):
+    each row's first ``counts`` vertices are the clipped polygon (3 to 5 of them) of triangle ``source``;
+    triangles with no part strictly inside the band are dropped, and rows are padded with their last vertex."""
+    ylo, yhi = tris[:, :, 1].min(axis=1), tris[:, :, 1].max(axis=1)
+    source = np.nonzero((yhi > lo) & (ylo < hi))[0]
+    tris = tris[source]
+    poly = np.concatenate([tris, np.repeat(tris[:, -1:], 2, axis=1)], axis=1)
+    count = np.full(len(tris), 3, np.int64)
+    for sign, level in ((1.0, lo), (-1.0, hi)):
+        poly, count = _clip_plane(poly, count, sign, level)
+        keep = count >= 3
+        poly, count, source = poly[keep], count[keep], source[keep]
+    return poly, count, source
+
+
+def _clip_plane(poly: np.ndarray, count: np.ndarray, sign: float, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the part of each polygon where sign * (y - level) >= 0 (one Sutherland-Hodgman pass); (M, 5, 3)."""
+    n, width = poly.shape[:2]
+    out = np.zeros((n, width + 1, 3))
+    out_count = np.zeros(n, np.int64)
+    rows = np.arange(n)
+    side = sign * (poly[:, :, 1] - level)
+    for k in range(width):
+        active = k < count
+        nxt = np.where(k + 1 < count, k + 1, 0)
+        a, b = poly[:, k], poly[rows, nxt]
+        sa, sb = side[:, k], side[rows, nxt]
+        emit = active & (sa >= 0)
+        out[rows[emit], out_count[emit]] = a[emit]
+        out_count += emit
+        cross = active & ((sa >= 0) != (sb >= 0))
+        t = sa[cross] / (sa[cross] - sb[cross])
+        out[rows[cross], out_count[cross]] = a[cross] + t[:, None] * (b[cross] - a[cross])
+        out_count += cross
+    out = out[:, :width]  # a convex polygon cut by one plane gains at most one vertex: 3 -> 4 -> 5
+    last = out[rows, np.maximum(out_count - 1, 0)]
+    pad = np.arange(width)[None, :] >= out_count[:, None]
+    out[pad] = np.repeat(last[:, None], width, axis=1)[pad]
+    return out, np.minimum(out_count, width)
+
+
+def footprints(poly: np.ndarray, count: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Shapely geometries of the x-z footprints of clipped band polygons (``clip_to_band``) whose faces have the
+    3-D ``normals`` (M, 3): a polygon where the footprint has area, else its x-z extent as a strip of width
+    ``SLIVER_M`` behind the face (a face whose normal has no horizontal part: a square of that side)."""
+    xz = poly[:, :, [0, 2]]
+    x, z = xz[:, :, 0], xz[:, :, 1]
+    area = 0.5 * np.abs((x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z).sum(axis=1))
+    span = np.ptp(xz, axis=1)
+    extent = np.hypot(span[:, 0], span[:, 1])
+    sliver = area <= SLIVER_AREA_M * np.maximum(extent, 1e-3)
+    parts = []
+    solid = np.nonzero(~sliver)[0]
+    if len(solid):
+        parts.append(shapely.polygons(np.concatenate([xz[solid], xz[solid, :1]], axis=1)))
+    thin = np.nonzero(sliver)[0]
+    if len(thin):
+        p = xz[thin]
+        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1).reshape(len(p), -1)
+        k = np.argmax(d, axis=1)  # the two footprint points farthest apart: the sliver's ends
+        a, b = p[np.arange(len(p)), k // p.shape[1]], p[np.arange(len(p)), k % p.shape[1]]
+        e = b - a
+        length = np.hypot(e[:, 0], e[:, 1])
+        side = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.maximum(length, 1e-300)[:, None]
+        nxz = normals[thin][:, [0, 2]]
+        side *= np.where((side * nxz).sum(axis=1) > 0, -1.0, 1.0)[:, None]  # towards the back of the face
+        back = side * SLIVER_M
+        ok = length > SLIVER_M
+        quads = np.stack([a, b, b + back, a + back, a], axis=1)[ok]
+        parts.append(shapely.polygons(quads))
+        if (~ok).any():
+            c = (a[~ok] + b[~ok]) / 2
+            parts.append(shapely.box(c[:, 0] - SLIVER_M / 2, c[:, 1] - SLIVER_M / 2, c[:, 0] + SLIVER_M / 2,
+                                     c[:, 1] + SLIVER_M / 2))
+    return np.concatenate(parts) if parts else np.zeros(0, object)
+
+
+def obstacle_outline(geoms: np.ndarray, tolerance_m: float, clearance_m: float):
+    """The union of footprint geometries, simplified within ``tolerance_m``, with the holes that hold no point
+    ``clearance_m`` from their edge filled: a shapely (Multi)Polygon, or an empty one."""
+    if len(geoms) == 0:
+        return shapely.Polygon()
+    union = shapely.union_all(geoms)
+    if tolerance_m > 0:
+        union = shapely.simplify(union, tolerance_m, preserve_topology=True)
+    polys = [g for g in getattr(union, "geoms", [union]) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    kept = []
+    for p in polys:
+        holes = [h for h in p.interiors if not shapely.Polygon(h).buffer(-clearance_m, quad_segs=2).is_empty]
+        kept.append(shapely.Polygon(p.exterior, holes))
+    return shapely.MultiPolygon(kept) if kept else shapely.Polygon()
+
+
+def outline_segments(outline) -> np.ndarray:
+    """(K, 4) float64 the edges (ax, az, bx, bz) of every ring of ``obstacle_outline``'s polygons."""
+    rings = shapely.get_rings(shapely.get_parts(outline)) if not outline.is_empty else []
+    segs = []
+    for ring in rings:
+        c = shapely.get_coordinates(ring)
+        if len(c) >= 2:
+            segs.append(np.concatenate([c[:-1], c[1:]], axis=1))
+    return np.concatenate(segs) if segs else np.zeros((0, 4))
+
+
+def outline_vertex_count(outline) -> int:
+    """Distinct vertices of the outline's rings (each ring's closing point counted once)."""
+    if outline.is_empty:
+        return 0
+    return int(sum(len(shapely.get_coordinates(r)) - 1 for r in shapely.get_rings(shapely.get_parts(outline))))
