@@ -1,4 +1,4 @@
-"""What the geodesic graph cache (``policy train --graph-cache``) saves when an env enters a house (issue 13).
+"""What the geodesic graph cache (``policy train --scene-cache``) saves when an env enters a house (issue 13).
 
 A training env moves to a new house every ``episodes_per_scene`` episodes (~550 env steps at the cpu preset) and
 then loads the scene (house generation, navigation grid) and builds its corner graph. For each of the first
@@ -6,7 +6,7 @@ then loads the scene (house generation, navigation grid) and builds its corner g
 empty cache folder (build + write), and from the filled folder (read). Prints one JSON object of per-house
 seconds and their medians, plus the cache file sizes::
 
-    .venv/bin/python benchmarks/graph_cache.py --houses 8
+    .venv/bin/python benchmarks/scene_cache.py --houses 8
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from mapless.config import get_preset
 from mapless.scenes.catalog import load_scene, split_scene_ids
 
 
-def _timed(sid: str, config, graph_cache: Path | None) -> float:
+def _timed(sid: str, config, scene_cache: Path | None) -> float:
     start = time.perf_counter()
-    load_scene(sid, config, graph_cache=graph_cache).navgrid.corner_graph()
+    load_scene(sid, config, scene_cache=scene_cache).navgrid.corner_graph()
     return time.perf_counter() - start
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +123,12 @@ MAX_EPISODE_STEPS = config_arg("--max-episode-steps", "task.max_episode_steps",
                                "for a quick look, which changes Success and SPL)", type=positive_int)
 MESH = [arg("--floor-y", type=float, default=None, help="floor height for meshes (default: the largest floor)"),
         arg("--z-up", action="store_true", help="the mesh is z-up (rotate it to Habitat's y-up)")]
+SCENE_CACHE = [
+    arg("--scene-cache", default=None, metavar="DIR",
+        help="folder of prepared scenes (navigation grid + geodesic graph, content-keyed, safe to share; default: "
+             "$MAPLESS_SCENE_CACHE, else ~/.cache/mapless/scenes)"),
+    arg("--no-scene-cache", action="store_true", help="prepare every scene anew, writing nothing to the cache"),
+]
 ODOMETRY = arg("--odometry", default=None, choices=("learned", "geometric", "fused"),
                help="--agent vo: how it localizes: 'learned' (the paper's VO), 'geometric' (calibrated depth ICP, no "
                     "training), 'fused' (ICP started from and regularised by the VO; beyond the paper). Default: fused "
@@ -309,12 +316,11 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
               file=sys.stderr)
-        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True,
-                                           graph_cache=args.graph_cache)
+        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True)
         if path is not None:
             save_episodes(episodes, path)
     summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
-                           max_updates=args.max_updates, scenes_dir=args.scenes_dir, graph_cache=args.graph_cache)
+                           max_updates=args.max_updates, scenes_dir=args.scenes_dir)
     _print_run_summary(summary)
     return _signal_exit("policy train", summary)
 
@@ -398,6 +404,25 @@ def cmd_scenes_show(args: argparse.Namespace) -> int:
     _print_json({"scene": args.scene, "png": args.out, "triangles": int(len(scene.mesh.faces)),
                  "navigable_m2": float(grid.navigable.sum() * grid.cell_m**2), "islands": int(grid.islands.max()),
                  "floor_y": grid.floor_y})
+    return 0
+
+
+def cmd_scenes_bench(args: argparse.Namespace) -> int:
+    from mapless.bench.scenes import bench_mesh
+
+    config = _config(args)
+    rows = []
+    for mesh in args.meshes:
+        print(f"mapless scenes bench: {mesh} ...", file=sys.stderr)
+        row = bench_mesh(mesh, config, floor_y=args.floor_y, z_up=args.z_up)
+        sec = row["seconds"]
+        print(f"  {row['triangles']:,} triangles ({row['band_triangles']:,} in the band) -> outline of "
+              f"{row['outline_vertices']:,} vertices, graph {row['graph_nodes']:,} nodes / {row['graph_edges']:,} "
+              f"edges; load {sec['load']:.1f} s, navgrid {sec['navgrid']:.1f} s, graph {sec['graph']:.1f} s, "
+              f"total {sec['total']:.1f} s; peak RSS {row['peak_rss_mb']:.0f} MB", file=sys.stderr)
+        rows.append(row)
+    if args.json:
+        _print_json({"scenes": rows, "preset": args.preset, "navgrid": asdict(config.navgrid)})
     return 0
 
 
@@ -529,7 +554,7 @@ COMMANDS = [
         arg("--out", default="outputs/demo", help="output folder (default: outputs/demo)"),
         arg("--vo-checkpoint", default=None, help="VO checkpoint (default: the shipped one)"),
         arg("--policy-checkpoint", default=None, help="policy checkpoint (default: the shipped one)"),
-        MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS, *SCENE_CACHE,
     ], cmd_demo),
     Command(("eval",), "evaluate an agent on an episode set", [
         PRESET, *EPISODES,
@@ -546,7 +571,7 @@ COMMANDS = [
         arg("--json", default="-", help="result JSON path (default: '-', stdout)"),
         arg("--figures", default=None, help="folder for top-down maps (default: next to --json)"),
         arg("--seed", type=non_negative_int, default=0, help="episode i runs with seed + i (default: 0)"),
-        MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS, *SCENE_CACHE,
     ], cmd_eval),
     Command(("policy", "train"), "bc / dagger / ppo stage of the policy (resumable, torchrun-able)", [
         *TRAIN_COMMON,
@@ -560,9 +585,7 @@ COMMANDS = [
         arg("--allow-outside-scenes-dir", action="store_true",
             help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
         arg("--max-updates", type=positive_int, default=None, help="stop (checkpointed) after this many updates"),
-        arg("--graph-cache", default=None,
-            help="folder that keeps each house's geodesic graph (built once, ~1 s of CPU, then read by every env "
-                 "and later run that enters the house; content-keyed, so safe to share)"),
+        *SCENE_CACHE,
         config_arg("--checkpoint-every", "policy_train.checkpoint_every", "updates between checkpoints",
                    type=positive_int),
         config_arg("--beta-start", "policy_train.dagger_beta_start", "dagger: expert probability at the start",
@@ -602,8 +625,12 @@ COMMANDS = [
             cmd_policy_export),
     Command(("scenes", "show"), "write a top-down PNG of a scene's navigation grid", [
         PRESET, arg("scene", help="procedural/<family>/<seed> or a mesh path (.glb .gltf .obj .ply)"),
-        arg("--out", default="scene.png", help="output PNG (default: scene.png)"), *MESH,
+        arg("--out", default="scene.png", help="output PNG (default: scene.png)"), *MESH, *SCENE_CACHE,
     ], cmd_scenes_show),
+    Command(("scenes", "bench"), "time each mesh's preparation cold (load, navigation grid, geodesic graph)", [
+        PRESET, arg("meshes", nargs="+", help="mesh files (.glb .gltf .obj .ply)"), *MESH,
+        arg("--json", action="store_true", help="print one JSON object ({'scenes': [...]}) on stdout"),
+    ], cmd_scenes_bench),
     Command(("scenes", "generate"), "export procedural houses of a split as .glb meshes", [
         PRESET, SPLIT, FAMILY, arg("--count", type=positive_int, default=1, help="houses (default: 1)"),
         arg("--out", default="outputs/scenes", help="output folder (default: outputs/scenes)"),
@@ -615,7 +642,7 @@ COMMANDS = [
         arg("--scenes-dir", default=None, help="root that --scene is relative to"),
         arg("--count", type=positive_int, default=100, help="episodes (default: 100)"),
         arg("--episode-seed", type=non_negative_int, default=0, help="seed of episode generation (default: 0)"),
-        arg("--out", required=True, help="output .json.gz"),
+        arg("--out", required=True, help="output .json.gz"), *SCENE_CACHE,
     ], cmd_episodes_generate),
     Command(("vo", "collect"), "frame pairs along oracle trajectories, as tar shards + manifest (resumable)", [
         PRESET, arg("--split", default="train", choices=SPLITS, help="split (default: train)"),
@@ -627,7 +654,7 @@ COMMANDS = [
         REDWOOD_TABLE,
         config_arg("--compression", "vo_data.compression", "gzip shard members losslessly: depth (default, 108 KB "
                    "a cpu pair), all (RGB too, 101 KB), none (148 KB)", choices=("none", "depth", "all")),
-        arg("--seed", type=non_negative_int, default=0, help="collection seed (default: 0)"),
+        arg("--seed", type=non_negative_int, default=0, help="collection seed (default: 0)"), *SCENE_CACHE,
     ], cmd_vo_collect),
     Command(("vo", "train"), "train the VO model on collected pairs (resumes from OUT/last.pt)", [
         *TRAIN_COMMON,
@@ -778,6 +805,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if getattr(args, "no_scene_cache", False):  # through the environment: env worker processes inherit it
+        os.environ["MAPLESS_SCENE_CACHE"] = "off"
+    elif getattr(args, "scene_cache", None):
+        os.environ["MAPLESS_SCENE_CACHE"] = str(Path(args.scene_cache).expanduser().resolve())
     try:
         return args.run(args)
     except MaplessError as err:

@@ -145,6 +145,10 @@ class NavGridConfig:
     simplified within this distance: a scan's noise and a furnished mesh's tessellation collapse into the few
     vertices of the free space's shape, and clearances hold to this tolerance. 0 keeps every vertex."""
 
+    max_triangles: int = 5_000_000
+    """Meshes with more triangles are refused with a message (decimate them first): preparation memory and time
+    grow with the triangles in the height band (about 1M triangles in 3 minutes and 2 GB on one core)."""
+
     def __post_init__(self) -> None:
         if not self.cell_m > 0 or not self.clearance_m > 0:
             raise ValueError(f"navgrid cell_m={self.cell_m} and clearance_m={self.clearance_m} must be > 0")

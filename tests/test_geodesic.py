@@ -252,16 +252,16 @@ def test_the_pocket_field_matches_a_dijkstra_per_query_and_first_vertex_per_cell
         assert math.isfinite(got[0])  # on the goal's island
 
 
-def test_graph_cache_reads_back_the_built_graph_and_rebuilds_what_it_cannot_trust(tmp_path, monkeypatch):
+def test_scene_cache_reads_back_the_built_graph_and_rebuilds_what_it_cannot_trust(tmp_path, monkeypatch):
     from dataclasses import fields, replace
 
     from mapless.config import TINY
 
     sid = "procedural/apartment/1100001"
-    built = load_scene(sid, TINY, graph_cache=tmp_path).navgrid.corner_graph()
-    files = list(tmp_path.glob("*.npz"))
+    built = load_scene(sid, TINY, scene_cache=tmp_path).navgrid.corner_graph()
+    files = list(tmp_path.glob("graph-*.npz"))
     assert len(files) == 1
-    reference = load_scene(sid, TINY).navgrid.corner_graph()  # no cache
+    reference = load_scene(sid, TINY, scene_cache=False).navgrid.corner_graph()
     for graph in (built, geodesic.load_corner_graph(files[0])):
         for f in fields(geodesic.CornerGraph):
             got, want = getattr(graph, f.name), getattr(reference, f.name)
@@ -272,20 +272,91 @@ def test_graph_cache_reads_back_the_built_graph_and_rebuilds_what_it_cannot_trus
     def must_not_build(*args, **kwargs):
         raise AssertionError("built although the cache holds the graph")
 
-    plain = load_scene(sid, TINY).navgrid
+    plain = load_scene(sid, TINY, scene_cache=False).navgrid
     goal, start = plain.sample_navigable(np.random.default_rng(0)), plain.sample_navigable(np.random.default_rng(1))
     want = plain.geodesic_distance(start, goal)
     assert math.isfinite(want)
     monkeypatch.setattr(geodesic, "build_corner_graph", must_not_build)
-    assert load_scene(sid, TINY, graph_cache=tmp_path).navgrid.geodesic_distance(start, goal) == want
+    assert load_scene(sid, TINY, scene_cache=tmp_path).navgrid.geodesic_distance(start, goal) == want
 
     monkeypatch.setattr(geodesic, "build_corner_graph", real_build)
     files[0].write_bytes(files[0].read_bytes()[:1000])  # a torn file (the writes are atomic; a disk may still fail)
     assert geodesic.load_corner_graph(files[0]) is None
-    rebuilt = load_scene(sid, TINY, graph_cache=tmp_path).navgrid.corner_graph()
+    rebuilt = load_scene(sid, TINY, scene_cache=tmp_path).navgrid.corner_graph()
     assert np.array_equal(rebuilt.served_idx, reference.served_idx)
     assert geodesic.load_corner_graph(files[0]) is not None  # rewritten whole
 
     other = replace(TINY, navgrid=replace(TINY.navgrid, clearance_m=0.25))  # other geometry: its own entry
-    load_scene(sid, other, graph_cache=tmp_path).navgrid.corner_graph()
-    assert len(list(tmp_path.glob("*.npz"))) == 2
+    load_scene(sid, other, scene_cache=tmp_path).navgrid.corner_graph()
+    assert len(list(tmp_path.glob("graph-*.npz"))) == 2
+
+
+def test_scene_cache_reads_back_the_navigation_grid_of_the_same_mesh_only(tmp_path, monkeypatch):
+    """The navigation grid is read back (not rebuilt) for the same mesh and settings, equal to a fresh build in
+    every field; a start height a few mm off the floor picks the same entry; another mesh, floor level or setting
+    gets its own; a torn entry is rebuilt; an unwritable cache folder only warns."""
+    from dataclasses import replace
+
+    from mapless.config import TINY
+    from mapless.scenes import navgrid as navgrid_mod
+    from mapless.scenes.procedural import generate_house
+
+    mesh = generate_house(1100001, TINY.houses).mesh
+    fresh = navgrid_mod.build_navgrid(mesh, TINY.agent, TINY.navgrid, scene_cache=False)
+    navgrid_mod.build_navgrid(mesh, TINY.agent, TINY.navgrid, scene_cache=tmp_path)
+    (entry,) = tmp_path.glob("navgrid-*.npz")
+    real = navgrid_mod._build_navgrid
+    monkeypatch.setattr(navgrid_mod, "_build_navgrid", lambda *a, **k: pytest.fail("rebuilt a cached grid"))
+    for floor_y in (None, 0.004):
+        cached = navgrid_mod.build_navgrid(mesh, TINY.agent, TINY.navgrid, floor_y=floor_y, scene_cache=tmp_path)
+        for name in ("floor", "obstacles", "segments", "navigable", "islands", "_cell_class"):
+            assert np.array_equal(getattr(cached, name), getattr(fresh, name)), name
+        assert (cached.origin, cached.floor_y, cached.outline_vertices) == (fresh.origin, fresh.floor_y,
+                                                                             fresh.outline_vertices)
+    monkeypatch.setattr(navgrid_mod, "_build_navgrid", real)
+    moved = replace(mesh, vertices=mesh.vertices + np.float32([0.01, 0.0, 0.0]))
+    navgrid_mod.build_navgrid(moved, TINY.agent, TINY.navgrid, scene_cache=tmp_path)
+    navgrid_mod.build_navgrid(mesh, TINY.agent, replace(TINY.navgrid, clearance_m=0.25), scene_cache=tmp_path)
+    assert len(list(tmp_path.glob("navgrid-*.npz"))) == 3
+    entry.write_bytes(entry.read_bytes()[:500])
+    again = navgrid_mod.build_navgrid(mesh, TINY.agent, TINY.navgrid, scene_cache=tmp_path)
+    assert np.array_equal(again.segments, fresh.segments) and len(entry.read_bytes()) > 500
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a folder")
+    navgrid_mod.build_navgrid(mesh, TINY.agent, TINY.navgrid, scene_cache=blocked / "cache")  # warns, builds
+
+
+def test_ring_corner_nodes_match_the_segment_rule_on_a_box_and_skip_reflex_corners():
+    """On a box's counter-clockwise ring the ring rule gives the segment rule's nodes and cones; on an L-shaped
+    ring its reflex corner gets none; a U of 0.1 mm thick walls gets arcs at its six outer corners only, where the
+    segment rule also puts arcs at the two inner corners, pointing through the 0.1 mm wall."""
+    r, step = 0.2, math.radians(15.0)
+    rho = r / math.cos(step / 2) + geodesic.NODE_MARGIN_M
+
+    def ring_segs(points):
+        p = np.asarray(points, float)
+        return np.concatenate([p, np.roll(p, -1, axis=0)], axis=1)
+
+    def owners(nodes, corners):
+        d = np.hypot(*(nodes[:, None] - np.asarray(corners, float)[None]).transpose(2, 0, 1))
+        return np.nonzero(np.abs(d - rho) < 1e-9)
+
+    box = ring_segs([(0, 0), (1, 0), (1, 0.5), (0, 0.5)])
+    a = geodesic.ring_corner_nodes(box, np.zeros(4, np.int64), r, step)
+    b = geodesic.corner_nodes(box, r, step)
+    match = np.hypot(*(a[0][:, None] - b[0][None]).transpose(2, 0, 1)).argmin(axis=1)
+    assert len(a[0]) == len(b[0]) == 28 and len(set(match)) == 28
+    np.testing.assert_allclose(a[0], b[0][match], atol=1e-12)
+    np.testing.assert_allclose(np.cos(a[1]), np.cos(b[1][match]), atol=1e-12)
+    np.testing.assert_allclose(a[2], b[2][match], atol=1e-12)
+
+    ell = [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]  # reflex at (1, 1)
+    nodes, _, _ = geodesic.ring_corner_nodes(ring_segs(ell), np.zeros(6, np.int64), r, step)
+    assert len(nodes) == 5 * 7 and 3 not in set(owners(nodes, ell)[1])
+
+    t = 1e-4
+    u = [(0, 0), (t, 0), (t, 1 - t), (1 - t, 1 - t), (1 - t, 0), (1, 0), (1, 1), (0, 1)]
+    nodes, _, _ = geodesic.ring_corner_nodes(ring_segs(u), np.zeros(8, np.int64), r, step)
+    assert len(nodes) == 6 * 7 and not {2, 3} & set(owners(nodes, u)[1])
+    naive, _, _ = geodesic.corner_nodes(ring_segs(u), r, step)
+    assert {2, 3} <= set(owners(naive, u)[1])

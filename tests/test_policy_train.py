@@ -181,7 +181,7 @@ def test_tiny_stages_run_resume_and_refuse_bad_checkpoints(tiny_episodes, tmp_pa
     assert (tmp_path / "bc" / "last.pt").read_bytes() == before
 
     ppo = train_policy(TINY, "ppo", tiny_episodes, tmp_path / "ppo", init=tmp_path / "bc" / "last.pt",
-                       progress=False, max_updates=1, graph_cache=tmp_path / "graphs")
+                       progress=False, max_updates=1, scene_cache=tmp_path / "graphs")
     assert ppo["update"] == 1 and not ppo["finished"]
     assert list((tmp_path / "graphs").glob("*.npz"))  # the env workers kept the houses' graphs
     resumed = train_policy(TINY, "ppo", tiny_episodes, tmp_path / "ppo", progress=False)

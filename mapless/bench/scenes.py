@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mapless.config import Config, HouseConfig
+from mapless.errors import MaplessError
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.procedural import Rect, door_zone, generate_house, place_footprint, rects_overlap
 
@@ -78,12 +79,13 @@ def _concat(meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]], base: Scene
 
 
 def furnished_house(seed: int, pack: FurniturePack, pieces: int = 25, min_area_m2: float = 90.0,
-                    max_area_m2: float = 140.0, family: str = "apartment",
-                    houses: HouseConfig | None = None) -> SceneMesh:
+                    max_area_m2: float = 140.0, family: str = "apartment", houses: HouseConfig | None = None,
+                    min_triangles: int = 0) -> SceneMesh:
     """A procedural house of ``family`` (its walls, doorways and pictures, no box furniture) furnished with
-    ``pieces`` catalog pieces placed like the generator's furniture (against walls or free-standing, doorway
-    approaches kept clear, 0.35 m apart). The house is the first seed from ``seed`` on whose floor area lies in
-    [``min_area_m2``, ``max_area_m2``]; deterministic per arguments."""
+    ``pieces`` catalog pieces (more while the mesh has fewer than ``min_triangles``) placed like the generator's
+    furniture (against walls or free-standing, doorway approaches kept clear, 0.35 m apart). The house is the
+    first seed from ``seed`` on whose floor area lies in [``min_area_m2``, ``max_area_m2``]; deterministic per
+    arguments."""
     cfg = replace(houses or HouseConfig(), furniture_per_m2=0.0, clutter_per_m2=0.0)
     for s in range(seed, seed + 10_000):
         house = generate_house(s, cfg, family)
@@ -97,8 +99,9 @@ def furnished_house(seed: int, pack: FurniturePack, pieces: int = 25, min_area_m
     area = np.array([r.rect.area for r in rooms])
     placed: dict[int, list[Rect]] = {k: [] for k in range(len(rooms))}
     parts = []
-    for _ in range(pieces * 20):
-        if len(parts) == pieces:
+    triangles = len(house.mesh.faces)
+    for _ in range(pieces * 40):
+        if len(parts) >= pieces and triangles >= min_triangles:
             break
         k = int(rng.choice(len(rooms), p=area / area.sum()))
         room = rooms[k]
@@ -118,6 +121,7 @@ def furnished_house(seed: int, pack: FurniturePack, pieces: int = 25, min_area_m
         placed[k].append(fp)
         v, f = pack.piece(i, fp, turns)
         parts.append((v, f, pack.colours[i]))
+        triangles += len(f)
     return _concat(parts, house.mesh)
 
 
@@ -165,36 +169,43 @@ def scan_like(mesh: SceneMesh, target_triangles: int = 1_000_000, noise_m: float
 
 # ------------------------------------------------------------------------------------------------ bench
 def _bench_child(path: str, config: Config, floor_y: float | None, z_up: bool, conn) -> None:
+    from mapless.errors import MaplessError
     from mapless.scenes.mesh_io import load_mesh
-    from mapless.scenes.navgrid import build_navgrid, prepare_band
+    from mapless.scenes.navgrid import build_navgrid
 
-    t0 = time.perf_counter()
-    mesh = load_mesh(path, z_up=z_up)
-    t1 = time.perf_counter()
-    grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=path, scene_cache=None)
-    t2 = time.perf_counter()
-    graph = grid.corner_graph()
-    t3 = time.perf_counter()
-    band = prepare_band(mesh, config.agent, config.navgrid, grid.floor_y)
+    try:
+        t0 = time.perf_counter()
+        mesh = load_mesh(path, z_up=z_up)
+        t1 = time.perf_counter()
+        grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=path, scene_cache=False)
+        t2 = time.perf_counter()
+        graph = grid.corner_graph()
+        t3 = time.perf_counter()
+    except MaplessError as err:
+        conn.send({"error": str(err)})
+        return
     conn.send({
         "mesh": path,
         "triangles": int(len(mesh.faces)),
-        "band_triangles": int(band),
-        "outline_vertices": int(grid.outline_vertices),
+        "band_triangles": grid.band_triangles,
+        "outline_vertices": grid.outline_vertices,
         "segments": int(len(grid.segments)),
         "graph_nodes": int(len(graph.nodes)),
         "graph_edges": int(len(graph.edges)),
-        "navigable_m2": float(grid.navigable.sum() * grid.cell_m ** 2),
-        "seconds": {"load": t1 - t0, "navgrid": t2 - t1, "graph": t3 - t2, "total": t3 - t0},
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "navigable_m2": round(float(grid.navigable.sum() * grid.cell_m ** 2), 2),
+        "islands": int(grid.islands.max()),
+        "seconds": {"load": round(t1 - t0, 3), "navgrid": round(t2 - t1, 3), "graph": round(t3 - t2, 3),
+                    "total": round(t3 - t0, 3)},
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     })
-    conn.close()
 
 
 def bench_mesh(path: str | Path, config: Config, floor_y: float | None = None, z_up: bool = False) -> dict:
-    """One mesh's preparation timed cold in a fresh process (no scene cache, no warm imports of its own): a dict
-    with ``triangles``, ``band_triangles``, ``outline_vertices``, ``graph_nodes``, ``graph_edges``, ``seconds``
-    {load, navgrid, graph, total} and ``peak_rss_mb``."""
+    """One mesh's preparation timed cold in a fresh process (no scene cache; the interpreter's imports are the
+    process's own): a dict with ``triangles``, ``band_triangles``, ``outline_vertices``, ``segments``,
+    ``graph_nodes``, ``graph_edges``, ``navigable_m2``, ``islands``, ``seconds`` {load, navgrid, graph, total}
+    and ``peak_rss_mb`` (the process's peak resident memory). A mesh that cannot be prepared raises its
+    ``MaplessError`` message as a ``SceneBenchError``."""
     ctx = multiprocessing.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_bench_child, args=(str(path), config, floor_y, z_up, child))
@@ -203,23 +214,24 @@ def bench_mesh(path: str | Path, config: Config, floor_y: float | None = None, z
     try:
         out = parent.recv()
     except EOFError:
+        out = {"error": f"{path}: the benchmark process died (exit code {proc.exitcode}; out of memory?)"}
+    finally:
         proc.join()
-        raise RuntimeError(f"{path}: the benchmark process ended with exit code {proc.exitcode}") from None
-    proc.join()
-    out["seconds"] = {k: round(s, 3) for k, s in out["seconds"].items()}
-    out["peak_rss_mb"] = round(out["peak_rss_mb"], 1)
-    out["navigable_m2"] = round(out["navigable_m2"], 2)
-    if math.isfinite(out["seconds"]["total"]):
-        return out
+    if "error" in out:
+        raise SceneBenchError(out["error"])
     return out
+
+
+class SceneBenchError(MaplessError):
+    """A mesh the scene benchmark could not prepare; the message names it and the problem."""
 
 
 # -------------------------------------------------------------------------------------------- reference
 def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_segs: int = 16):
     """An independent construction of the navigable area, for checking ``navgrid``'s geodesics: the mesh's floor
-    (the union of its walkable triangles' footprints near ``floor_y``) minus the *unsimplified* band outline grown
-    by the clearance with shapely's buffer (arcs as inscribed polygons of ``quad_segs`` segments per quarter
-    turn). A shapely (Multi)Polygon."""
+    (the union of its walkable triangles' footprints near ``floor_y``) shrunk by the clearance, minus the
+    *unsimplified* band outline grown by it, with shapely's buffer (arcs as inscribed polygons of ``quad_segs``
+    segments per quarter turn). A shapely (Multi)Polygon."""
     import shapely
 
     from mapless.scenes import outline
@@ -235,9 +247,10 @@ def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_s
     solid = np.nonzero(norm > 0)[0]
     poly, count, source = outline.clip_to_band(tris[solid], floor_y + cfg.max_climb_m,
                                                floor_y + config.agent.height_m)
-    obstacles = outline.obstacle_outline(outline.footprints(poly, count, normal[solid[source]]), 0.0,
-                                         cfg.clearance_m)
-    return shapely.difference(floor, shapely.buffer(obstacles, cfg.clearance_m, quad_segs=quad_segs))
+    geoms, faces = outline.footprints(poly, count, normal[solid[source]])
+    obstacles = outline.obstacle_outline(geoms, 0.0, cfg.clearance_m, faces)
+    inner = shapely.buffer(floor, -cfg.clearance_m, quad_segs=quad_segs)  # the clearance from bare floor edges too
+    return shapely.difference(inner, shapely.buffer(obstacles, cfg.clearance_m, quad_segs=quad_segs))
 
 
 def reference_geodesics(free, pairs: np.ndarray) -> np.ndarray:

@@ -423,7 +423,7 @@ def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns:
 
 
 def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path | None,
-               graph_cache: str | Path | None) -> VectorPointNavEnv:
+               scene_cache: str | Path | bool | None) -> VectorPointNavEnv:
     """This rank's vector env: ``num_envs`` contiguous shards of the episodes, rotated past those already seen."""
     tc, rank = run.config.policy_train, run.info.rank
     total_envs = tc.num_envs * run.info.world_size
@@ -431,7 +431,7 @@ def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path 
     shards = [shard_episodes(episodes, total_envs, rank * tc.num_envs + i, offset) for i in range(tc.num_envs)]
     return VectorPointNavEnv(run.config, shards, envs_per_worker=tc.envs_per_worker, seed=tc.seed + 1000 * rank,
                              expert=tc.expert if run.stage != "ppo" else None, scenes_dir=scenes_dir,
-                             graph_cache=graph_cache)
+                             scene_cache=scene_cache)
 
 
 def train_policy(
@@ -446,7 +446,7 @@ def train_policy(
     device: str | torch.device | None = None,
     progress: bool = True,
     scenes_dir: str | Path | None = None,
-    graph_cache: str | Path | None = None,
+    scene_cache: str | Path | bool | None = True,
 ) -> dict[str, Any]:
     """Run ``stage`` ('bc', 'dagger', 'ppo') of ``config.policy_train`` on ``episodes`` (training episodes) until its
     env-step budget, writing ``out_dir/last.pt``, ``log.jsonl`` and ``tb/``; returns a JSON-able summary.
@@ -456,7 +456,8 @@ def train_policy(
     stage, else PolicyCheckpointError naming the file, which stays untouched). ``max_updates`` stops (after a
     checkpoint) once this many updates have run in total: the next call continues. SIGINT / SIGTERM (``StopRequest``)
     stop it after the current update, checkpointed; the summary's ``signal`` names the signal (else None).
-    ``graph_cache``: a folder keeping the houses' geodesic graphs across envs and runs (``NavGrid.graph_cache``).
+    ``scene_cache``: where the scenes' preparation is kept across envs and runs (a folder, True: the default one,
+    False: none; ``mapless.scenes.scene_cache``).
     """
     if stage not in STAGES:
         raise ValueError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")
@@ -472,7 +473,7 @@ def train_policy(
                           config=config.to_dict())
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
-        envs = _make_envs(run, episodes, scenes_dir, graph_cache)
+        envs = _make_envs(run, episodes, scenes_dir, scene_cache)
         collector = Collector(envs, run.model, config, info.device, run.generator)
         collector.reset(seed=tc.seed + 1000 * info.rank + 7919 * run.update)
         store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None

@@ -98,22 +98,23 @@ def load_scene(
     scenes_dir: str | Path | None = None,
     floor_y: float | None = None,
     z_up: bool = False,
-    graph_cache: str | Path | None = None,
+    scene_cache: str | Path | bool | None = True,
 ) -> Scene:
     """Load (or generate) a scene and slice its navigation grid at ``floor_y`` (None: the largest floor);
-    ``graph_cache``: a folder that keeps its geodesic graph across processes (``NavGrid.graph_cache``)."""
+    ``scene_cache``: where its preparation (navigation grid, corner graph) is kept across processes: a folder,
+    True for the default one, False for none (``mapless.scenes.scene_cache``)."""
     parsed = parse_scene_id(sid)
     try:
         if parsed is not None:
             family, seed = parsed
             house = generate_house(seed, config.houses, family)
             grid = build_navgrid(house.mesh, config.agent, config.navgrid, floor_y=0.0, source=sid,
-                                 graph_cache=graph_cache)
+                                 scene_cache=scene_cache)
             return Scene(scene_id=sid, mesh=house.mesh, navgrid=grid, house=house)
         path = existing_mesh_path(sid, scenes_dir)
         mesh = load_mesh(path, z_up=z_up)
         grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=str(path),
-                             graph_cache=graph_cache)
+                             scene_cache=scene_cache)
         return Scene(scene_id=sid, mesh=mesh, navgrid=grid)
     except (MeshError, NavGridError) as err:
         raise SceneError(str(err)) from err
@@ -133,11 +134,11 @@ class SceneCache:
     """Keeps the few most recently used scenes loaded (scene generation and grid slicing take ~0.1-1 s)."""
 
     def __init__(self, config: Config, scenes_dir: str | Path | None = None, capacity: int = 4,
-                 graph_cache: str | Path | None = None) -> None:
+                 scene_cache: str | Path | bool | None = True) -> None:
         self.config = config
         self.scenes_dir = scenes_dir
         self.capacity = capacity
-        self.graph_cache = graph_cache
+        self.scene_cache = scene_cache
         self._scenes: OrderedDict[tuple[str, float | None], Scene] = OrderedDict()
 
     def get(self, sid: str, floor_y: float | None = None) -> Scene:
@@ -146,7 +147,7 @@ class SceneCache:
         scene = self._scenes.get(key)
         if scene is None:
             scene = load_scene(sid, self.config, scenes_dir=self.scenes_dir, floor_y=floor_y,
-                               graph_cache=self.graph_cache)
+                               scene_cache=self.scene_cache)
             self._scenes[key] = scene
             if len(self._scenes) > self.capacity:
                 self._scenes.popitem(last=False)

@@ -32,11 +32,7 @@ support its corner polygon there, given as a centre and half-width (radians).
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import io
 import math
-import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -44,8 +40,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from mapless.atomic import atomic_write_bytes
 from mapless.scenes.planar import pair_hits, wrap_half_turn
+from mapless.scenes.scene_cache import load_arrays, save_arrays
 
 NODE_MARGIN_M = 1e-4
 """Nodes sit this much beyond the circumscribed polygon's radius, so that chords keep the clearance robustly."""
@@ -137,6 +133,34 @@ def corner_nodes(segs: np.ndarray, radius: float, step: float) -> tuple[np.ndarr
     full = np.isnan(ref)  # an isolated point: the whole circle
     lo = np.where(full, 0.0, lo + np.nan_to_num(ref))
     hi = np.where(full, 2 * np.pi, hi + np.nan_to_num(ref))
+    return _arc_nodes(pos, lo, hi, full, radius, step)
+
+
+def ring_corner_nodes(segs: np.ndarray, ring: np.ndarray, radius: float, step: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``corner_nodes`` for the edges of oriented polygon rings (obstacle on the left of each edge, as
+    ``outline.outline_segments`` gives them; ``ring`` (K,) the ring of each edge, a ring's edges consecutive):
+    arcs only at the convex corners of the obstacles, from the outward normal of the edge into the corner to that
+    of the edge out of it. Unlike the segment rule, a thin polygon (a scan's single-sided wall, 0.1 mm deep) gets
+    no arcs at its inner side's corners, which the capsules alone cannot tell from outer ones."""
+    if len(segs) == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0)
+    k = np.arange(len(segs))
+    first = np.r_[0, np.flatnonzero(np.diff(ring)) + 1]
+    start_of = np.repeat(first, np.diff(np.r_[first, len(segs)]))
+    nxt = np.where((k + 1 < len(segs)) & (np.r_[ring[1:], -1] == ring), k + 1, start_of)
+    d_in = segs[:, 2:4] - segs[:, 0:2]
+    d_out = d_in[nxt]
+    turn = np.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], (d_in * d_out).sum(axis=1))
+    convex = turn > 1e-9
+    lo = np.arctan2(d_in[convex, 1], d_in[convex, 0]) - np.pi / 2  # the right-hand (outward) normal
+    return _arc_nodes(segs[convex, 2:4], lo, lo + turn[convex], np.zeros(int(convex.sum()), bool), radius, step)
+
+
+def _arc_nodes(pos: np.ndarray, lo: np.ndarray, hi: np.ndarray, full: np.ndarray, radius: float, step: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The circumscribed polygon of the arcs [lo, hi] (radians; ``full``: the whole circle) around the corners
+    ``pos``: (positions (n, 2), cone_mid (n,), cone_half (n,))."""
     keep = hi - lo > 1e-9
     pos, lo, hi, full = pos[keep], lo[keep], hi[keep], full[keep]
     m = np.maximum(1, np.ceil((hi - lo) / step - 1e-9)).astype(np.int64)
@@ -317,10 +341,18 @@ def served_cells(nodes: np.ndarray, mid: np.ndarray, half: np.ndarray, segs: np.
 
 
 def build_corner_graph(segs: np.ndarray, radius: float, step: float, lattice: Lattice,
-                       is_clear) -> CornerGraph:
+                       is_clear, ring: np.ndarray | None = None) -> CornerGraph:
     """The corner graph of the free space around ``segs`` at clearance ``radius``; ``is_clear`` maps (n, 2)
-    points to a bool array (navigable), which drops nodes that other obstacles crowd."""
-    nodes, mid, half = corner_nodes(segs, radius, step)
+    points to a bool array (navigable), which drops nodes that other obstacles crowd. ``ring`` (K,): for the
+    segments that are edges of oriented polygon rings, their ring (``ring_corner_nodes``), -1 for free segments
+    (``corner_nodes``); None: all free."""
+    if ring is None:
+        nodes, mid, half = corner_nodes(segs, radius, step)
+    else:
+        on_ring = ring >= 0
+        parts = [ring_corner_nodes(segs[on_ring], ring[on_ring], radius, step),
+                 corner_nodes(segs[~on_ring], radius, step)]
+        nodes, mid, half = (np.concatenate(a) for a in zip(*parts))
     keep = is_clear(nodes) if len(nodes) else np.zeros(0, bool)
     nodes, mid, half = nodes[keep], mid[keep], half[keep]
     shrunk = radius - 2e-9  # the navigable test allows 1e-9 m; rays must not start inside a capsule
@@ -331,51 +363,16 @@ def build_corner_graph(segs: np.ndarray, radius: float, step: float, lattice: La
 
 
 # ------------------------------------------------------------------------------------------------ disk cache
-GRAPH_CACHE_FORMAT = 1
-"""Version of the cached graph files' layout (``save_corner_graph``); part of every cache key."""
-
-
-@functools.lru_cache(maxsize=1)
-def _code_digest() -> bytes:
-    """A digest of the source that builds a corner graph (this module, planar, navgrid): a changed algorithm
-    gives new cache keys, so no stale graph is ever read."""
-    from mapless.scenes import navgrid, planar
-
-    h = hashlib.sha256()
-    for module in (navgrid, planar):
-        h.update(Path(module.__file__).read_bytes())
-    h.update(Path(__file__).read_bytes())
-    return h.digest()
-
-
-def corner_graph_key(*arrays: np.ndarray, values: tuple[float, ...]) -> str:
-    """Content key of a corner graph: the hex sha256 of its inputs (``arrays``, e.g. segments and cell classes,
-    their shapes and dtypes; ``values``, e.g. clearance and step), the cache format and the building code."""
-    h = hashlib.sha256(f"{GRAPH_CACHE_FORMAT} {values!r}".encode())
-    h.update(_code_digest())
-    for a in arrays:
-        a = np.ascontiguousarray(a)
-        h.update(f"{a.dtype.str}{a.shape}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def save_corner_graph(graph: CornerGraph, path: str | Path) -> None:
-    """Write ``graph`` to ``path`` (an uncompressed ``.npz``, atomically; its folder is created)."""
-    buf = io.BytesIO()
-    np.savez(buf, **{f.name: getattr(graph, f.name) for f in fields(CornerGraph)})
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, buf.getvalue())
+    """Write ``graph`` to ``path`` (``scene_cache.save_arrays``: an uncompressed ``.npz``, atomically)."""
+    save_arrays(Path(path), {f.name: getattr(graph, f.name) for f in fields(CornerGraph)})
 
 
 def load_corner_graph(path: str | Path) -> CornerGraph | None:
     """The graph ``save_corner_graph`` wrote to ``path``; None when the file is missing or unreadable (a cache
     entry is rebuilt, never trusted half-written)."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return CornerGraph(**{f.name: data[f.name] for f in fields(CornerGraph)})
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
-        return None
+    arrays = load_arrays(Path(path), tuple(f.name for f in fields(CornerGraph)))
+    return None if arrays is None else CornerGraph(**arrays)
 
 
 # ------------------------------------------------------------------------------------------------ per goal

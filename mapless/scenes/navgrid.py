@@ -1,15 +1,18 @@
 """Navigation geometry: the navigable area sliced from a scene mesh, geodesic distance, sampling and stepping.
 
-This replaces Habitat's Recast navmesh (HABITAT_FACTS section 1). Obstacles are the scene's triangles in the
-body's height band (``max_climb_m``, ``height_m``] above the floor, projected to x-z: their edges become 2-D
-*segments* (a vertical wall face projects to one segment). A point is navigable when it lies in a cell of
-``cell_m`` with walkable floor (a triangle flatter than ``max_slope_deg`` within ``max_climb_m`` of the floor
-height under the cell centre) that no obstacle covers, and its exact distance to every segment is at least
-``clearance_m`` (0.20 m by default: the 4-cell, 0.20 m erosion of Habitat's rebuilt navmesh for the 0.18 m body).
-The clearance from an obstacle surface is therefore exact at any wall angle and grid alignment. Floor edges with
-no wall next to them (a ledge, a hole in a scan) enter as the cell edges between floor and non-floor cells, so
-there the clearance is exact from the 5 cm floor raster (within half a cell of the true edge); in procedural
-houses every floor edge is a wall.
+This replaces Habitat's Recast navmesh (HABITAT_FACTS section 1). Obstacles are the scene's geometry in the
+body's height band (``max_climb_m``, ``height_m``] above the floor: every triangle is clipped exactly to the band,
+projected to x-z, and the footprints are unioned into polygons and simplified within ``outline_tolerance_m``
+(``mapless.scenes.outline``); the edges of that outline are the 2-D obstacle *segments*, so their number follows
+the free space's shape (hundreds to a few thousand for a furnished house or a scan), not the mesh's triangles. A
+point is navigable when it lies in a cell of ``cell_m`` with walkable floor (a triangle flatter than
+``max_slope_deg`` within ``max_climb_m`` of the floor height under the cell centre) that no obstacle covers, and
+its exact distance to every segment is at least ``clearance_m`` (0.20 m by default: the 4-cell, 0.20 m erosion of
+Habitat's rebuilt navmesh for the 0.18 m body). The clearance from an obstacle surface is therefore exact, to the
+outline's tolerance, at any wall angle and grid alignment. Floor edges with no wall next to them (a ledge, a hole
+in a scan) enter as the cell edges between floor and non-floor cells, so there the clearance is exact from the
+5 cm floor raster (within half a cell of the true edge); in procedural houses every floor edge is a wall.
+Preparation is cached on disk (``mapless.scenes.scene_cache``).
 
 Grid layout: ``navigable[row, col]`` (the cell centre is navigable); row follows +z, col follows +x; cell (r, c)
 spans [x0 + c*h, x0 + (c+1)*h) x [z0 + r*h, z0 + (r+1)*h) with ``origin = (x0, z0)``. Cells are classified
@@ -25,6 +28,8 @@ the corners of the navigable area, Dijkstra per goal (cached), exact straight li
 from __future__ import annotations
 
 import math
+import sys
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +40,7 @@ from scipy import ndimage
 from mapless.config import AgentConfig, NavGridConfig
 from mapless.errors import MaplessError
 from mapless.scenes import geodesic, outline
+from mapless.scenes import scene_cache as scene_cache_mod
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.planar import capsule_hit, min_segment_distance, segment_distances
 
@@ -66,16 +72,22 @@ class NavGrid:
     """(rows, cols) bool: cells within half a cell of geometry in the body's height band, for drawing and for
     the inside of large obstacles (a table top) that no segment's clearance covers."""
     segments: np.ndarray
-    """(K, 4) float64 x-z obstacle segments (ax, az, bx, bz), metres: band triangles' edges and bare floor edges."""
+    """(K, 4) float64 x-z obstacle segments (ax, az, bx, bz), metres: the band outline's edges and bare floor
+    edges."""
     clearance_m: float = 0.20
     """Distance the agent's centre keeps from every segment, metres."""
     corner_step_deg: float = 15.0
     """Angular step of the corner polygons of the geodesic graph (``NavGridConfig.corner_step_deg``)."""
-    graph_cache: str | Path | None = None
+    scene_cache: str | Path | None = None
     """Folder of built corner graphs (``geodesic.save_corner_graph``), found by a content key of this grid's
-    geometry and the building code; None builds the graph in memory only."""
+    geometry and the building code (``mapless.scenes.scene_cache``); None builds the graph in memory only."""
     outline_vertices: int = 0
     """Vertices of the simplified obstacle outline the segments come from (``mapless.scenes.outline``)."""
+    band_triangles: int = 0
+    """Mesh triangles with a part in the body's height band (the outline's input)."""
+    segment_ring: np.ndarray | None = None
+    """(K,) int64 per segment: the outline ring it is an edge of (rings oriented with the obstacle on the left,
+    their edges consecutive), -1 for a bare floor edge; None: every segment free (``geodesic.corner_nodes``)."""
     navigable: np.ndarray = field(init=False)
     """(rows, cols) bool: the cell centre is navigable."""
     islands: np.ndarray = field(init=False)
@@ -310,20 +322,29 @@ class NavGrid:
 
     def corner_graph(self) -> geodesic.CornerGraph:
         """The visibility graph over the navigable area's corners (built on first use, then kept; with
-        ``graph_cache``, read from there when a previous build of the same geometry and code left it)."""
+        ``scene_cache``, read from there when a previous build of the same geometry and code left it)."""
         if self._graph is not None:
             return self._graph
         path = None
-        if self.graph_cache is not None:
+        if self.scene_cache is not None:
             # exactly what the build reads: the segments, the cell classes (``_lattice``, ``_clear``), the grid
-            key = geodesic.corner_graph_key(self.segments, self._cell_class,
-                                            values=(self.clearance_m, self.corner_step_deg, self.cell_m,
-                                                    *self.origin))
-            path = Path(self.graph_cache) / f"{key}.npz"
+            ring = self.segment_ring if self.segment_ring is not None else np.zeros(0, np.int64)
+            key = scene_cache_mod.content_key("graph", self.segments, ring, self._cell_class,
+                                          values=(self.clearance_m, self.corner_step_deg, self.cell_m, *self.origin))
+            path = Path(self.scene_cache) / f"graph-{key}.npz"
             self._graph = geodesic.load_corner_graph(path)
         if self._graph is None:
+            t0 = time.perf_counter()
+            big = len(self.segments) >= PROGRESS_SEGMENTS
+            if big:
+                print(f"mapless: geodesic graph over an outline of {len(self.segments):,} segments ...",
+                      file=sys.stderr)
             self._graph = geodesic.build_corner_graph(self.segments, self.clearance_m,
-                                                      math.radians(self.corner_step_deg), self._lattice(), self._clear)
+                                                      math.radians(self.corner_step_deg), self._lattice(), self._clear,
+                                                      ring=self.segment_ring)
+            if big:
+                print(f"mapless: geodesic graph of {len(self._graph.nodes):,} nodes, {len(self._graph.edges):,} edges "
+                      f"in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
             if path is not None:
                 geodesic.save_corner_graph(self._graph, path)
         return self._graph
@@ -423,31 +444,95 @@ def build_navgrid(
     cfg: NavGridConfig,
     floor_y: float | None = None,
     source: str = "mesh",
-    graph_cache: str | Path | None = None,
+    scene_cache: str | Path | bool | None = None,
 ) -> NavGrid:
     """Slice ``mesh`` into the navigation grid of one floor level (``cfg.clearance_m`` from every obstacle).
 
     ``floor_y`` picks the level (e.g. an episode's start height); None takes the level with the largest walkable
-    floor area. ``source`` names the mesh in errors. ``graph_cache``: ``NavGrid.graph_cache``. Raises
-    NavGridError if there is no walkable floor.
+    floor area. ``source`` names the mesh in errors and progress lines. ``scene_cache``: a folder, True for the
+    default one, False / None for none (``mapless.scenes.scene_cache``): the grid is read from there when a
+    previous build of the same mesh, settings and code left it, and its corner graph is kept there too. Raises
+    NavGridError, naming ``source`` and what to change, for a mesh with no usable floor or obstacles, or one too
+    large to prepare (``cfg.max_triangles``).
     """
+    if len(mesh.faces) > cfg.max_triangles:
+        raise NavGridError(
+            f"{source}: {len(mesh.faces):,} triangles, more than NavGridConfig.max_triangles ({cfg.max_triangles:,}):"
+            " preparing it would take tens of minutes and several GB; decimate the mesh first (e.g. Blender's"
+            " Decimate modifier or trimesh's simplify_quadric_decimation) or raise max_triangles")
     tris = mesh.triangles
     if len(tris) == 0:
         raise NavGridError(f"{source}: mesh has no triangles")
     normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    floor_y = _floor_level(tris, normal, cfg, floor_y, source)
+    cache = scene_cache_mod.resolve_scene_cache(scene_cache)
+    path = None
+    if cache is not None:
+        key = scene_cache_mod.navgrid_key(mesh.vertices, mesh.faces, floor_y, agent.height_m, cfg)
+        path = cache / f"navgrid-{key}.npz"
+        arrays = scene_cache_mod.load_arrays(path, _CACHED_FIELDS)
+        if arrays is not None:
+            return NavGrid(origin=tuple(float(v) for v in arrays["origin"]), cell_m=float(arrays["cell_m"]),
+                           floor_y=float(arrays["floor_y"]), floor=arrays["floor"], obstacles=arrays["obstacles"],
+                           segments=arrays["segments"], clearance_m=float(arrays["clearance_m"]),
+                           corner_step_deg=float(arrays["corner_step_deg"]), scene_cache=cache,
+                           outline_vertices=int(arrays["outline_vertices"]),
+                           band_triangles=int(arrays["band_triangles"]), segment_ring=arrays["segment_ring"])
+    t0 = time.perf_counter()
+    big = len(mesh.faces) >= PROGRESS_TRIANGLES
+    if big:
+        print(f"mapless: preparing {source} ({len(mesh.faces):,} triangles): band outline ...", file=sys.stderr)
+    grid = _build_navgrid(tris, normal, agent, cfg, floor_y, source)
+    grid.scene_cache = cache
+    if big:
+        print(f"mapless: {source}: outline of {grid.outline_vertices:,} vertices, navigation grid in "
+              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    if path is not None:
+        scene_cache_mod.save_arrays(path, {name: np.asarray(getattr(grid, name)) for name in _CACHED_FIELDS})
+    return grid
+
+
+PROGRESS_TRIANGLES = 100_000
+"""Meshes with at least this many triangles print a progress line per preparation stage on stderr."""
+PROGRESS_SEGMENTS = 1_000
+"""Outlines with at least this many segments print a line before and after their graph is built."""
+_CACHED_FIELDS = ("origin", "cell_m", "floor_y", "floor", "obstacles", "segments", "clearance_m", "corner_step_deg",
+                  "outline_vertices", "band_triangles", "segment_ring")
+
+
+def _floor_level(tris: np.ndarray, normal: np.ndarray, cfg: NavGridConfig, floor_y: float | None,
+                 source: str) -> float:
+    """The height of the floor level to slice: the walkable level with the largest area, among all (``floor_y``
+    None) or among the walkable triangles within ``max_climb_m`` of ``floor_y`` (an episode's start height picks
+    the level; the level's height is the mesh's own, so a start 3 mm above the floor slices the same grid)."""
+    norm = np.linalg.norm(normal, axis=1)
+    ny = np.abs(normal[:, 1]) / np.maximum(norm, 1e-12)
+    is_floor = (ny >= math.cos(math.radians(cfg.max_slope_deg))) & (norm > 0)
+    if not is_floor.any():
+        raise NavGridError(f"{source}: mesh has no walkable floor (no triangle flatter than {cfg.max_slope_deg} deg;"
+                           " if the file is z-up, load it with --z-up)")
+    ymean = tris[:, :, 1].mean(axis=1)
+    if floor_y is not None:
+        is_floor &= np.abs(ymean - floor_y) <= cfg.max_climb_m
+        if not is_floor.any():
+            raise NavGridError(f"{source}: no walkable floor within {cfg.max_climb_m} m of height {floor_y:.2f}")
+    # Levels are weighed by their upward-facing area (a ceiling faces down; a scan's as large as its floor), the
+    # faces of either side where none faces up (a mesh with flipped winding).
+    up = is_floor & (normal[:, 1] > 0)
+    pick = up if up.any() else is_floor
+    return _dominant_floor_height(ymean[pick], 0.5 * norm[pick])
+
+
+def _build_navgrid(tris: np.ndarray, normal: np.ndarray, agent: AgentConfig, cfg: NavGridConfig, floor_y: float,
+                   source: str) -> NavGrid:
+    """``build_navgrid`` without the cache, for the floor level at height ``floor_y``."""
     norm = np.linalg.norm(normal, axis=1)
     area = 0.5 * norm
     ny = np.abs(normal[:, 1]) / np.maximum(norm, 1e-12)
     is_floor = (ny >= math.cos(math.radians(cfg.max_slope_deg))) & (area > 0)
-    if not is_floor.any():
-        raise NavGridError(f"{source}: mesh has no walkable floor (no triangle flatter than {cfg.max_slope_deg} deg)")
     ymean = tris[:, :, 1].mean(axis=1)
-    if floor_y is None:
-        floor_y = _dominant_floor_height(ymean[is_floor], area[is_floor])
     climb = cfg.max_climb_m
     floor_tris = tris[is_floor & (np.abs(ymean - floor_y) <= climb)]
-    if len(floor_tris) == 0:
-        raise NavGridError(f"{source}: no walkable floor within {climb} m of height {floor_y:.2f}")
 
     h = cfg.cell_m
     fmin = floor_tris[:, :, [0, 2]].reshape(-1, 2).min(axis=0)
@@ -459,32 +544,31 @@ def build_navgrid(
 
     floor = rasterize_triangles(floor_tris[:, :, [0, 2]], origin, h, shape, margin=0.0)
     solid = np.nonzero(area > 0)[0]
-    poly, count, origin_tri = outline.clip_to_band(tris[solid], floor_y + climb, floor_y + agent.height_m)
+    lo, hi = floor_y + climb, floor_y + agent.height_m
+    poly, count, origin_tri = outline.clip_to_band(tris[solid], lo, hi)
+    if len(poly) == 0:
+        raise NavGridError(
+            f"{source}: nothing stands in the body's height band ({lo:.2f} to {hi:.2f} m, floor at {floor_y:.2f} m):"
+            " a floor with no walls or furniture is not a scene to navigate; if the file is z-up (a raw scan, a"
+            " CAD or Blender export) load it with --z-up, or pick another level with --floor-y")
     fan = poly[:, [0, 1, 2, 0, 2, 3, 0, 3, 4]].reshape(-1, 3, 3)[:, :, [0, 2]]  # rows pad with their last vertex
     obstacles = rasterize_triangles(fan, origin, h, shape, margin=0.5 * h)
-    footprints = outline.footprints(poly, count, normal[solid[origin_tri]])
-    shape_ = outline.obstacle_outline(footprints, cfg.outline_tolerance_m, cfg.clearance_m)
-    walls = outline.outline_segments(shape_)
-    segments = np.concatenate([walls, _floor_edge_segments(floor, origin, h, walls)])
+    footprints, faces = outline.footprints(poly, count, normal[solid[origin_tri]])
+    shape_ = outline.obstacle_outline(footprints, cfg.outline_tolerance_m, cfg.clearance_m, faces)
+    walls, ring = outline.outline_segments(shape_)
+    edges = _floor_edge_segments(floor, origin, h, walls)
+    segments = np.concatenate([walls, edges])
+    segment_ring = np.concatenate([ring, np.full(len(edges), -1, np.int64)])
     grid = NavGrid(origin=origin, cell_m=h, floor_y=float(floor_y), floor=floor, obstacles=obstacles,
                    segments=segments, clearance_m=cfg.clearance_m, corner_step_deg=cfg.corner_step_deg,
-                   graph_cache=graph_cache, outline_vertices=outline.outline_vertex_count(shape_))
+                   outline_vertices=outline.outline_vertex_count(shape_), band_triangles=len(poly),
+                   segment_ring=segment_ring)
     if not grid.navigable.any():
-        raise NavGridError(f"{source}: no floor area wide enough to keep {cfg.clearance_m} m from every obstacle")
+        raise NavGridError(
+            f"{source}: no floor area wide enough to keep {cfg.clearance_m} m from every obstacle (the free space is"
+            f" nowhere {2 * cfg.clearance_m:.2f} m wide); check that the mesh is in metres, y up (else --z-up),"
+            " and the floor level (--floor-y)")
     return grid
-
-
-def _obstacle_segments(tri_xz: np.ndarray) -> np.ndarray:
-    """(K, 4) the distinct edges of x-z triangles (N, 3, 2), each once whatever its direction; zero-length edges
-    are dropped unless the whole triangle is a point (then it is kept as a zero-length segment)."""
-    edges = np.concatenate([tri_xz[:, [0, 1]], tri_xz[:, [1, 2]], tri_xz[:, [2, 0]]]).reshape(-1, 4)
-    length = np.hypot(edges[:, 2] - edges[:, 0], edges[:, 3] - edges[:, 1])
-    point = np.tile((np.ptp(tri_xz, axis=1) == 0).all(axis=1), 3)
-    edges = edges[(length > 0) | point]
-    swap = (edges[:, 0] > edges[:, 2]) | ((edges[:, 0] == edges[:, 2]) & (edges[:, 1] > edges[:, 3]))
-    edges[swap] = edges[swap][:, [2, 3, 0, 1]]
-    _, first = np.unique(np.round(edges * 1e6).astype(np.int64), axis=0, return_index=True)
-    return edges[np.sort(first)]
 
 
 def _floor_edge_segments(floor: np.ndarray, origin: tuple[float, float], h: float, walls: np.ndarray) -> np.ndarray:
@@ -509,35 +593,6 @@ def _dominant_floor_height(heights: np.ndarray, areas: np.ndarray) -> float:
     best = int(np.argmax(total))
     sel = inv == best
     return float(np.average(heights[sel], weights=areas[sel]))
-
-
-def _split_to_band(tris: np.ndarray, ny: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Triangles overlapping the height band [lo, hi]: non-vertical ones are split (4-way, by edge midpoints) until
-    each piece lies within 0.1 m of height or inside the band; pieces outside the band are dropped. Near-vertical
-    triangles (walls) project to a sliver in x-z and are kept whole."""
-    keep = [tris[ny < 0.1]]
-    work = tris[ny >= 0.1]
-    for _ in range(8):
-        if len(work) == 0:
-            break
-        ylo, yhi = work[:, :, 1].min(axis=1), work[:, :, 1].max(axis=1)
-        overlap = (yhi > lo) & (ylo < hi)
-        work = work[overlap]
-        ylo, yhi = ylo[overlap], yhi[overlap]
-        done = ((ylo >= lo) & (yhi <= hi)) | (yhi - ylo <= 0.1)
-        keep.append(work[done])
-        work = _subdivide(work[~done])
-    keep.append(work)
-    return np.concatenate(keep) if keep else np.zeros((0, 3, 3))
-
-
-def _subdivide(tris: np.ndarray) -> np.ndarray:
-    """Split each triangle into four by its edge midpoints; (K, 3, D) -> (4K, 3, D)."""
-    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
-    ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
-    return np.concatenate(
-        [np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
-    )
 
 
 def rasterize_triangles(

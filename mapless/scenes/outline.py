@@ -67,10 +67,11 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, sign: float, level: float) 
     return out, np.minimum(out_count, width)
 
 
-def footprints(poly: np.ndarray, count: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def footprints(poly: np.ndarray, count: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Shapely geometries of the x-z footprints of clipped band polygons (``clip_to_band``) whose faces have the
     3-D ``normals`` (M, 3): a polygon where the footprint has area, else its x-z extent as a strip of width
-    ``SLIVER_M`` behind the face (a face whose normal has no horizontal part: a square of that side)."""
+    ``SLIVER_M`` behind the face (a face whose normal has no horizontal part: a square of that side). Returns
+    (geometries, the slivers' face segments (S, 4) ax, az, bx, bz)."""
     xz = poly[:, :, [0, 2]]
     x, z = xz[:, :, 0], xz[:, :, 1]
     area = 0.5 * np.abs((x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z).sum(axis=1))
@@ -100,34 +101,62 @@ def footprints(poly: np.ndarray, count: np.ndarray, normals: np.ndarray) -> np.n
             c = (a[~ok] + b[~ok]) / 2
             parts.append(shapely.box(c[:, 0] - SLIVER_M / 2, c[:, 1] - SLIVER_M / 2, c[:, 0] + SLIVER_M / 2,
                                      c[:, 1] + SLIVER_M / 2))
-    return np.concatenate(parts) if parts else np.zeros(0, object)
+        faces = np.concatenate([a, b], axis=1)[ok]
+    else:
+        faces = np.zeros((0, 4))
+    return (np.concatenate(parts) if parts else np.zeros(0, object)), faces
 
 
-def obstacle_outline(geoms: np.ndarray, tolerance_m: float, clearance_m: float):
-    """The union of footprint geometries, simplified within ``tolerance_m``, with the holes that hold no point
-    ``clearance_m`` from their edge filled: a shapely (Multi)Polygon, or an empty one."""
+def obstacle_outline(geoms: np.ndarray, tolerance_m: float, clearance_m: float, faces: np.ndarray | None = None):
+    """The union of footprint geometries, its notches narrower than ``SLIVER_M`` closed, simplified within
+    ``tolerance_m``: a shapely (Multi)Polygon, or an empty one. Holes are filled where they hold no point
+    ``clearance_m`` from their edge, and where they are the inside of a closed surface: a hole whose edge runs
+    ``SLIVER_M`` behind the sliver ``faces`` (S, 4) (the strips of a box's walls, seen from inside) rather than
+    along them (a room, seen from its walls)."""
     if len(geoms) == 0:
         return shapely.Polygon()
     union = shapely.union_all(geoms)
-    if tolerance_m > 0:
-        union = shapely.simplify(union, tolerance_m, preserve_topology=True)
-    polys = [g for g in getattr(union, "geoms", [union]) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    # Close notches narrower than the slivers (where two faces' strips meet at a corner they leave a step of
+    # SLIVER_M, which would become a corner of its own); mitred joins keep every real corner where it is.
+    union = shapely.buffer(shapely.buffer(union, SLIVER_M, join_style="mitre", mitre_limit=10.0), -SLIVER_M,
+                           join_style="mitre", mitre_limit=10.0)
+    polys = [g for g in shapely.get_parts(union) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    tree = shapely.STRtree(shapely.linestrings(faces.reshape(-1, 2, 2))) if faces is not None and len(faces) else None
     kept = []
     for p in polys:
-        holes = [h for h in p.interiors if not shapely.Polygon(h).buffer(-clearance_m, quad_segs=2).is_empty]
+        holes = []
+        for ring in p.interiors:
+            if shapely.Polygon(ring).buffer(-clearance_m, quad_segs=2).is_empty:
+                continue
+            if tree is not None:
+                pts = shapely.points(shapely.get_coordinates(ring)[:-1])
+                _, dist = tree.query_nearest(pts, return_distance=True, all_matches=False)
+                if np.median(dist) > 0.5 * SLIVER_M:
+                    continue  # the inside of a closed surface
+            holes.append(ring)
         kept.append(shapely.Polygon(p.exterior, holes))
-    return shapely.MultiPolygon(kept) if kept else shapely.Polygon()
+    out = shapely.MultiPolygon(kept) if kept else shapely.Polygon()
+    if tolerance_m > 0 and kept:
+        out = shapely.simplify(out, tolerance_m, preserve_topology=True)
+    return out
 
 
-def outline_segments(outline) -> np.ndarray:
-    """(K, 4) float64 the edges (ax, az, bx, bz) of every ring of ``obstacle_outline``'s polygons."""
-    rings = shapely.get_rings(shapely.get_parts(outline)) if not outline.is_empty else []
-    segs = []
-    for ring in rings:
+def outline_segments(outline) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of every ring of ``obstacle_outline``'s polygons, oriented with the obstacle on their left
+    (exteriors counter-clockwise, holes clockwise): ((K, 4) float64 ax, az, bx, bz; (K,) int64 ring index, each
+    ring's edges consecutive and in order)."""
+    if outline.is_empty:
+        return np.zeros((0, 4)), np.zeros(0, np.int64)
+    rings = shapely.get_rings(shapely.get_parts(shapely.orient_polygons(outline)))
+    segs, ring_of = [], []
+    for k, ring in enumerate(rings):
         c = shapely.get_coordinates(ring)
         if len(c) >= 2:
             segs.append(np.concatenate([c[:-1], c[1:]], axis=1))
-    return np.concatenate(segs) if segs else np.zeros((0, 4))
+            ring_of.append(np.full(len(c) - 1, k, np.int64))
+    if not segs:
+        return np.zeros((0, 4)), np.zeros(0, np.int64)
+    return np.concatenate(segs), np.concatenate(ring_of)
 
 
 def outline_vertex_count(outline) -> int:

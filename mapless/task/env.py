@@ -75,11 +75,11 @@ class PointNavEnv(gym.Env):
         render_mode: str | None = None,
         source: str = "episodes",
         scenes: SceneCache | None = None,
-        graph_cache: str | Path | None = None,
+        scene_cache: str | Path | bool | None = True,
     ) -> None:
         """``scenes``: a scene cache to share (e.g. with the episode generator that already loaded the house, its
-        goals' distance fields included); None makes one of this env's own, keeping the houses' geodesic graphs
-        in the folder ``graph_cache`` when given (``NavGrid.graph_cache``)."""
+        goals' distance fields included); None makes one of this env's own, keeping the scenes' preparation in
+        ``scene_cache`` (a folder, True: the default one, False: none; ``mapless.scenes.scene_cache``)."""
         if not episodes:
             raise EpisodeError(f"{source}: no episodes")
         check_scene_files((e.scene_id for e in episodes), scenes_dir, source)  # before any episode runs
@@ -98,7 +98,7 @@ class PointNavEnv(gym.Env):
             }
         )
         self.action_space = spaces.Discrete(4)
-        self._scenes = scenes if scenes is not None else SceneCache(config, scenes_dir, graph_cache=graph_cache)
+        self._scenes = scenes if scenes is not None else SceneCache(config, scenes_dir, scene_cache=scene_cache)
         self._renderer: Renderer | None = None
         self._rendered_scene: str | None = None
         self._cursor = -1

@@ -128,12 +128,12 @@ def generate_scene_episodes(
 
 def generate_split_episodes(
     split: str, count: int, config: Config, family: str = "apartment", seed: int = 0, *, progress: bool = False,
-    graph_cache: str | Path | None = None,
+    scene_cache: str | Path | bool | None = True,
 ) -> list[Episode]:
     """``count`` episodes over the procedural scenes of ``split``, ``episodes_per_scene`` per house in seed
     order; deterministic in (split, count, config, family, seed). ``progress`` shows a bar of houses on stderr;
-    ``graph_cache`` keeps each house's geodesic graph for the envs that later run the episodes
-    (``NavGrid.graph_cache``)."""
+    ``scene_cache`` (a folder, True: the default one, False: none; ``mapless.scenes.scene_cache``) keeps each
+    scene's preparation for the envs that later run the episodes."""
     if count < 1:
         raise EpisodeError(f"asked for {count} episodes; need at least 1")
     per = config.episodes.episodes_per_scene
@@ -143,7 +143,7 @@ def generate_split_episodes(
     if progress:
         scene_ids = tqdm(scene_ids, desc=f"{split} episodes ({per} per house)", unit="house", file=sys.stderr)
     for k, sid in enumerate(scene_ids):
-        scene = load_scene(sid, config, graph_cache=graph_cache)
+        scene = load_scene(sid, config, scene_cache=scene_cache)
         rng = np.random.default_rng([seed, k, 7])
         n = min(per, count - len(episodes))
         episodes += generate_scene_episodes(scene, n, config.episodes, config.navgrid.island_radius_min_m, rng,

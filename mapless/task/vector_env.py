@@ -91,7 +91,7 @@ class VectorPointNavEnv:
         envs_per_worker: int = 1,
         spin_wait_s: float = 0.003,
         expert: str | None = None,
-        graph_cache: str | Path | None = None,
+        scene_cache: str | Path | bool | None = True,
     ) -> None:
         if not episode_shards:
             raise ValueError("VectorPointNavEnv needs at least one episode shard")
@@ -128,7 +128,7 @@ class VectorPointNavEnv:
             proc = ctx.Process(
                 target=_worker,
                 args=(w, group, config, [list(episode_shards[i]) for i in group], sensors, lp_num_threads,
-                      scenes_dir, spin_wait_s, expert, graph_cache, child_conn),
+                      scenes_dir, spin_wait_s, expert, scene_cache, child_conn),
                 name=f"VectorPointNavEnv-worker-{w}",
                 daemon=True,
             )
@@ -350,14 +350,14 @@ class _Hosted:
 
 
 def _build_hosted(env_indices: list[int], config: Config, shards: list[list[Episode]], sensors: bool,
-                  scenes_dir: str | Path | None, expert: str | None, graph_cache: str | Path | None,
+                  scenes_dir: str | Path | None, expert: str | None, scene_cache: str | Path | bool | None,
                   conn: Connection) -> _Hosted | None:
     """Build the worker's envs and report their spaces, or report why they could not be built (then None)."""
     envs: list[PointNavEnv] = []
     try:
         for i, shard in zip(env_indices, shards):
             envs.append(PointNavEnv(config, shard, scenes_dir=scenes_dir, sensors=sensors,
-                                    source=f"vector env shard {i}", graph_cache=graph_cache))
+                                    source=f"vector env shard {i}", scene_cache=scene_cache))
         experts = [EXPERTS[expert](env) for env in envs] if expert is not None else [None] * len(envs)
         conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
         return _Hosted(envs, experts, env_indices)
@@ -378,7 +378,7 @@ def _worker(
     scenes_dir: str | Path | None,
     spin_wait_s: float,
     expert: str | None,
-    graph_cache: str | Path | None,
+    scene_cache: str | Path | bool | None,
     conn: Connection,
 ) -> None:
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
@@ -390,7 +390,7 @@ def _worker(
     leave_stop_signals_to_parent()
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
-    hosted = _build_hosted(env_indices, config, shards, sensors, scenes_dir, expert, graph_cache, conn)
+    hosted = _build_hosted(env_indices, config, shards, sensors, scenes_dir, expert, scene_cache, conn)
     busy_s = 0.0  # CPU seconds spent in command handlers (``VectorPointNavEnv.cpu_seconds``)
     try:
         while True:
