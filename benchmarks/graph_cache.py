@@ -1,4 +1,4 @@
-"""What the geodesic graph cache (``policy train --scene-cache``) saves when an env enters a house (issue 13).
+"""What the scene cache (``--scene-cache``, on by default) saves when an env enters a house.
 
 A training env moves to a new house every ``episodes_per_scene`` episodes (~550 env steps at the cpu preset) and
 then loads the scene (house generation, navigation grid) and builds its corner graph. For each of the first
@@ -6,7 +6,7 @@ then loads the scene (house generation, navigation grid) and builds its corner g
 empty cache folder (build + write), and from the filled folder (read). Prints one JSON object of per-house
 seconds and their medians, plus the cache file sizes::
 
-    .venv/bin/python benchmarks/scene_cache.py --houses 8
+    .venv/bin/python benchmarks/graph_cache.py --houses 8
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def main() -> None:
             rows["no_cache_s"].append(_timed(sid, config, None))
             rows["cold_cache_s"].append(_timed(sid, config, cache))
             rows["warm_cache_s"].append(_timed(sid, config, cache))
-        sizes = [p.stat().st_size for p in cache.glob("*.npz")]
+        sizes = [p.stat().st_size for p in cache.glob("graph-*.npz")]
     result = {"preset": args.preset, "houses": args.houses, "cache_file_mb_median": statistics.median(sizes) / 2**20}
     for key, values in rows.items():
         result[key] = {"runs": [round(v, 4) for v in values], "median": statistics.median(values)}

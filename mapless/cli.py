@@ -414,12 +414,19 @@ def cmd_scenes_bench(args: argparse.Namespace) -> int:
     rows = []
     for mesh in args.meshes:
         print(f"mapless scenes bench: {mesh} ...", file=sys.stderr)
-        row = bench_mesh(mesh, config, floor_y=args.floor_y, z_up=args.z_up)
+        row = bench_mesh(mesh, config, floor_y=args.floor_y, z_up=args.z_up, reference_episodes=args.reference)
         sec = row["seconds"]
         print(f"  {row['triangles']:,} triangles ({row['band_triangles']:,} in the band) -> outline of "
               f"{row['outline_vertices']:,} vertices, graph {row['graph_nodes']:,} nodes / {row['graph_edges']:,} "
               f"edges; load {sec['load']:.1f} s, navgrid {sec['navgrid']:.1f} s, graph {sec['graph']:.1f} s, "
-              f"total {sec['total']:.1f} s; peak RSS {row['peak_rss_mb']:.0f} MB", file=sys.stderr)
+              f"total {sec['total']:.1f} s (cached reload {sec['cached_reload']:.1f} s); peak RSS "
+              f"{row['peak_rss_mb']:.0f} MB", file=sys.stderr)
+        if "reference" in row:
+            ref = row["reference"]
+            print(f"  geodesics of {ref['episodes']} episodes against the naive reference: max |error| "
+                  f"{100 * ref['max_abs_error_m']:.2f} cm ({100 * ref['max_rel_error']:.2f} %), median "
+                  f"{100 * ref['median_error_m']:+.2f} cm; {ref['within_max_2cm_1pct']} within max(2 cm, 1 %)",
+                  file=sys.stderr)
         rows.append(row)
     if args.json:
         _print_json({"scenes": rows, "preset": args.preset, "navgrid": asdict(config.navgrid)})
@@ -629,6 +636,9 @@ COMMANDS = [
     ], cmd_scenes_show),
     Command(("scenes", "bench"), "time each mesh's preparation cold (load, navigation grid, geodesic graph)", [
         PRESET, arg("meshes", nargs="+", help="mesh files (.glb .gltf .obj .ply)"), *MESH,
+        arg("--reference", type=non_negative_int, default=0, metavar="N",
+            help="also generate N episodes in each mesh and check their geodesics against a naive visibility "
+                 "graph over the unsimplified outline (default: 0)"),
         arg("--json", action="store_true", help="print one JSON object ({'scenes': [...]}) on stdout"),
     ], cmd_scenes_bench),
     Command(("scenes", "generate"), "export procedural houses of a split as .glb meshes", [

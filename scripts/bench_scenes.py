@@ -3,8 +3,8 @@
     .venv/bin/python scripts/bench_scenes.py --out outputs/bench_scenes
     .venv/bin/mapless scenes bench outputs/bench_scenes/*.glb --json
 
-* ``furnished_0.glb``, ``furnished_1.glb``: procedural apartments of 90-140 m^2 furnished with 40 pieces of
-  Sweet Home 3D's CC0 catalog (``tests/data/furniture_cc0.npz``, from ``scripts/furniture_pack.py``), more
+* ``furnished_0.glb``, ``furnished_3.glb``: procedural apartments (seeds 0 and 3) of 90-140 m^2 furnished with
+  40 pieces of Sweet Home 3D's CC0 catalog (``tests/data/furniture_cc0.npz``, from ``scripts/furniture_pack.py``), more
   until the mesh has 300k triangles;
 * ``scan_0.glb``: ``furnished_0`` made scan-like (``mapless.bench.scenes.scan_like``): ~1M triangles, 3 mm of
   vertex noise, holes, duplicate and degenerate faces.
@@ -29,7 +29,7 @@ def main() -> int:
     parser.add_argument("--scan-triangles", type=int, default=1_000_000)
     args = parser.parse_args()
     pack = FurniturePack.load(PACK)
-    for seed in (0, 1):
+    for seed in (0, 3):
         mesh = furnished_house(seed, pack, pieces=args.pieces, min_triangles=300_000)
         save_mesh_glb(mesh, args.out / f"furnished_{seed}.glb")
         print(f"{args.out / f'furnished_{seed}.glb'}: {len(mesh.faces):,} triangles", file=sys.stderr)

@@ -168,23 +168,43 @@ def scan_like(mesh: SceneMesh, target_triangles: int = 1_000_000, noise_m: float
 
 
 # ------------------------------------------------------------------------------------------------ bench
-def _bench_child(path: str, config: Config, floor_y: float | None, z_up: bool, conn) -> None:
+def _bench_child(path: str, config: Config, floor_y: float | None, z_up: bool, cache: str, reference: int,
+                 conn) -> None:
     from mapless.errors import MaplessError
+    from mapless.scenes.catalog import Scene
     from mapless.scenes.mesh_io import load_mesh
     from mapless.scenes.navgrid import build_navgrid
+    from mapless.task.episodes import generate_scene_episodes
 
     try:
         t0 = time.perf_counter()
         mesh = load_mesh(path, z_up=z_up)
         t1 = time.perf_counter()
-        grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=path, scene_cache=False)
+        grid = build_navgrid(mesh, config.agent, config.navgrid, floor_y=floor_y, source=path, scene_cache=cache)
         t2 = time.perf_counter()
         graph = grid.corner_graph()
         t3 = time.perf_counter()
+        out = {"seconds": {"load": t1 - t0, "navgrid": t2 - t1, "graph": t3 - t2, "total": t3 - t0}}
+        if reference:
+            episodes = generate_scene_episodes(Scene(scene_id=path, mesh=mesh, navgrid=grid), reference,
+                                               config.episodes, config.navgrid.island_radius_min_m,
+                                               np.random.default_rng(0))
+            pairs = np.array([[[e.start_position[0], e.start_position[2]], [e.goal_position[0], e.goal_position[2]]]
+                              for e in episodes])
+            t4 = time.perf_counter()
+            ref = reference_geodesics(reference_free_space(mesh, config, grid.floor_y, quad_segs=8), pairs)
+            ours = np.array([e.geodesic_distance for e in episodes])
+            err = ours - ref
+            allowed = np.maximum(0.02, 0.01 * ref)
+            out["reference"] = {"episodes": len(episodes), "max_abs_error_m": float(np.max(np.abs(err))),
+                                "median_error_m": float(np.median(err)),
+                                "max_rel_error": float(np.max(np.abs(err) / ref)),
+                                "within_max_2cm_1pct": int((np.isfinite(ref) & (np.abs(err) <= allowed)).sum()),
+                                "seconds": time.perf_counter() - t4}
     except MaplessError as err:
         conn.send({"error": str(err)})
         return
-    conn.send({
+    out.update({
         "mesh": path,
         "triangles": int(len(mesh.faces)),
         "band_triangles": grid.band_triangles,
@@ -194,31 +214,46 @@ def _bench_child(path: str, config: Config, floor_y: float | None, z_up: bool, c
         "graph_edges": int(len(graph.edges)),
         "navigable_m2": round(float(grid.navigable.sum() * grid.cell_m ** 2), 2),
         "islands": int(grid.islands.max()),
-        "seconds": {"load": round(t1 - t0, 3), "navgrid": round(t2 - t1, 3), "graph": round(t3 - t2, 3),
-                    "total": round(t3 - t0, 3)},
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     })
+    conn.send(out)
 
 
-def bench_mesh(path: str | Path, config: Config, floor_y: float | None = None, z_up: bool = False) -> dict:
-    """One mesh's preparation timed cold in a fresh process (no scene cache; the interpreter's imports are the
-    process's own): a dict with ``triangles``, ``band_triangles``, ``outline_vertices``, ``segments``,
-    ``graph_nodes``, ``graph_edges``, ``navigable_m2``, ``islands``, ``seconds`` {load, navgrid, graph, total}
-    and ``peak_rss_mb`` (the process's peak resident memory). A mesh that cannot be prepared raises its
-    ``MaplessError`` message as a ``SceneBenchError``."""
+def _in_child(*args) -> dict:
     ctx = multiprocessing.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_bench_child, args=(str(path), config, floor_y, z_up, child))
+    proc = ctx.Process(target=_bench_child, args=(*args, child))
     proc.start()
     child.close()
     try:
         out = parent.recv()
     except EOFError:
-        out = {"error": f"{path}: the benchmark process died (exit code {proc.exitcode}; out of memory?)"}
+        out = {"error": f"{args[0]}: the benchmark process died (exit code {proc.exitcode}; out of memory?)"}
     finally:
         proc.join()
     if "error" in out:
         raise SceneBenchError(out["error"])
+    return out
+
+
+def bench_mesh(path: str | Path, config: Config, floor_y: float | None = None, z_up: bool = False,
+               reference_episodes: int = 0) -> dict:
+    """One mesh's preparation timed cold in a fresh process (an empty scene cache; the process's own imports),
+    then read back from that cache in another: a dict with ``triangles``, ``band_triangles``,
+    ``outline_vertices``, ``segments``, ``graph_nodes``, ``graph_edges``, ``navigable_m2``, ``islands``,
+    ``seconds`` {load, navgrid, graph, total, cached_reload} and ``peak_rss_mb`` (the cold process's peak
+    resident memory). With ``reference_episodes``, that many episodes are generated in the mesh and their
+    geodesics checked against ``reference_geodesics`` over the unsimplified outline (``reference``). A mesh that
+    cannot be prepared raises its message as a ``SceneBenchError``."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="mapless-scenes-bench-") as cache:
+        out = _in_child(str(path), config, floor_y, z_up, cache, reference_episodes)
+        again = _in_child(str(path), config, floor_y, z_up, cache, 0)
+    out["seconds"]["cached_reload"] = again["seconds"]["total"]
+    out["seconds"] = {k: round(v, 3) for k, v in out["seconds"].items()}
+    if "reference" in out:
+        out["reference"] = {k: (round(v, 5) if isinstance(v, float) else v) for k, v in out["reference"].items()}
     return out
 
 
@@ -229,7 +264,8 @@ class SceneBenchError(MaplessError):
 # -------------------------------------------------------------------------------------------- reference
 def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_segs: int = 16):
     """An independent construction of the navigable area, for checking ``navgrid``'s geodesics: the mesh's floor
-    (the union of its walkable triangles' footprints near ``floor_y``) shrunk by the clearance, minus the
+    (the union of its walkable triangles' footprints near ``floor_y``, gaps under half a cell closed) shrunk by
+    the clearance, minus the
     *unsimplified* band outline grown by it, with shapely's buffer (arcs as inscribed polygons of ``quad_segs``
     segments per quarter turn). A shapely (Multi)Polygon."""
     import shapely
@@ -244,6 +280,9 @@ def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_s
     near = np.abs(tris[:, :, 1].mean(axis=1) - floor_y) <= cfg.max_climb_m
     floor_xz = tris[flat & near][:, :, [0, 2]]
     floor = shapely.union_all(shapely.polygons(np.concatenate([floor_xz, floor_xz[:, :1]], axis=1)))
+    # a scan's floor has cracks and pinholes the 5 cm floor raster does not see: closed at half a cell
+    half = cfg.cell_m / 2
+    floor = shapely.buffer(shapely.buffer(floor, half, join_style="mitre"), -half, join_style="mitre")
     solid = np.nonzero(norm > 0)[0]
     poly, count, source = outline.clip_to_band(tris[solid], floor_y + cfg.max_climb_m,
                                                floor_y + config.agent.height_m)
