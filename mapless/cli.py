@@ -173,13 +173,18 @@ def _episodes(args: argparse.Namespace, config: Config) -> tuple[list, str, str 
     return episodes, f"procedural {args.family} {args.split}", args.family
 
 
-def _check_output(path: str | Path | None) -> None:
+def _check_output(path: str | Path | None, inputs: dict[str, Any] | None = None) -> None:
     """Fail before any work when an output file cannot be written (a folder in its place, a file where its folder
-    should be, a read-only folder)."""
-    from mapless.atomic import check_writable
+    should be, a read-only folder) or is one of the command's ``inputs`` ({what: path or list of paths})."""
+    from mapless.atomic import check_distinct, check_writable
 
     if path is not None and str(path) != "-":
         check_writable(path)
+        flat = {}
+        for what, given in (inputs or {}).items():
+            for k, one in enumerate(given if isinstance(given, list | tuple) else [given]):
+                flat[f"{what} {k + 1}" if isinstance(given, list | tuple) and len(given) > 1 else what] = one
+        check_distinct(path, flat)
 
 
 def _figures_next_to(json_path: str | None, figures: str | None) -> str | None:
@@ -225,7 +230,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from mapless.eval.runner import evaluate_agent
 
     config = _config(args)
-    _check_output(args.json)
+    _check_output(args.json, {"episodes file": args.episodes_file, "policy checkpoint": args.policy_checkpoint,
+                              "VO checkpoint": args.vo_checkpoint})
     _set_threads(args.threads)
     spec = AgentSpec(args.agent, config, policy_checkpoint=args.policy_checkpoint, vo_checkpoint=args.vo_checkpoint,
                      tta=args.tta, odometry=args.odometry, depth_calibration=args.depth_calibration,
@@ -238,6 +244,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(result.summary(), file=sys.stderr)
     else:
         _print_json(result.to_dict())
+    failures = result.write_figures()  # after the result: a figure that fails cannot lose it
+    for failure in failures:
+        print(f"mapless: error: {failure}", file=sys.stderr)
+    if args.json and args.json != "-":
+        figures = f" and {len(result.figures) - len(failures)} figures in {Path(result.figures[0]).parent}" \
+            if result.figures else ""
+        print(f"mapless eval: wrote {args.json}{figures}", file=sys.stderr)
+    if failures:
+        return 2
     return 0
 
 
@@ -352,7 +367,7 @@ def _odometry_sections(odometry: str | None) -> tuple[str, ...]:
 def cmd_vo_eval(args: argparse.Namespace) -> int:
     from mapless.eval.vo_eval import evaluate_vo_checkpoint
 
-    _check_output(args.json)
+    _check_output(args.json, {"checkpoint": args.checkpoint})
     if args.checkpoint is None and args.odometry != "geometric":
         raise MaplessError("vo eval needs --checkpoint (a VO checkpoint) unless --odometry geometric")
     result = evaluate_vo_checkpoint(args.checkpoint, args.data, args.split, tta=args.tta,
@@ -380,6 +395,7 @@ def cmd_vo_collect(args: argparse.Namespace) -> int:
 def cmd_vo_export(args: argparse.Namespace) -> int:
     from mapless.vo.train import export_vo_weights
 
+    _check_output(args.out, {"checkpoint": args.checkpoint})
     out = export_vo_weights(args.checkpoint, args.out, fp16=args.fp16)
     _print_json({"out": str(out), "bytes": out.stat().st_size})
     return 0
@@ -388,6 +404,7 @@ def cmd_vo_export(args: argparse.Namespace) -> int:
 def cmd_policy_export(args: argparse.Namespace) -> int:
     from mapless.policy.train import export_weights
 
+    _check_output(args.out, {"checkpoint": args.checkpoint})
     out = export_weights(args.checkpoint, args.out, fp16=args.fp16)
     _print_json({"out": str(out), "bytes": out.stat().st_size})
     return 0
@@ -455,7 +472,7 @@ def cmd_episodes_generate(args: argparse.Namespace) -> int:
     from mapless.task.episodes import generate_scene_episodes, generate_split_episodes, save_episodes
 
     config = _config(args)
-    _check_output(args.out)
+    _check_output(args.out, {"scene": args.scene})
     if args.scene:
         scene = load_scene(args.scene, config, scenes_dir=args.scenes_dir, floor_y=args.floor_y, z_up=args.z_up)
         why = outside_scenes_dir(args.scene)
@@ -520,7 +537,7 @@ def cmd_bench_ppo(args: argparse.Namespace) -> int:
 def cmd_policy_curves(args: argparse.Namespace) -> int:
     from mapless.eval.curves import plot_learning_curves
 
-    _check_output(args.out)
+    _check_output(args.out, {"training log": args.logs})
     summary = plot_learning_curves(args.logs, args.out, start_steps=args.start_steps, until=args.until)
     print(f"mapless policy curves: {len(args.logs)} training logs -> {args.out}", file=sys.stderr)
     _print_json(summary)

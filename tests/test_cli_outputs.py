@@ -48,7 +48,7 @@ CASES = {
     "vo export into a folder": (lambda t, b: ["vo", "export", str(shipped_checkpoint("vo")), str(t)],
                                 "is a folder"),
     "policy export under a file": (lambda t, b: ["policy", "export", str(shipped_checkpoint("policy")),
-                                                 str(b / "p.pt")], "a file is in the way of a folder"),
+                                                 str(b / "p.pt")], "is a file, not a folder"),
 }
 
 

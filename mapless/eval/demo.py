@@ -35,6 +35,8 @@ def run_demo(spec: AgentSpec, houses: int, out: Path) -> EvalResult:
                             family="apartment", figures_dir=out / "figures")
     result.write(out / "result.json")
     print(result.summary(), file=sys.stderr)
+    for failure in result.write_figures():
+        print(f"mapless demo: warning: {failure}", file=sys.stderr)
     gif = out / "episode_000.gif"
     _episode_gif(spec, episodes[0], gif)
     print(f"wrote {out / 'result.json'}, {len(result.figures)} figures in {out / 'figures'} and {gif} "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,10 @@ SUMMARY_METRICS = ("success", "spl", "soft_spl", "distance_to_goal")
 """The metrics of the one-line summary."""
 
 
+def _without_jobs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+    return {k: v for k, v in items if k != "figure_jobs"}
+
+
 @dataclass
 class EvalResult:
     """One evaluation: see the module docstring for the meaning of each field."""
@@ -59,10 +64,26 @@ class EvalResult:
     policy: dict[str, Any] | None = None
     vo: dict[str, Any] | None = None
     odometry: dict[str, Any] | None = None
+    figure_jobs: list[tuple[str, Callable[[], None]]] = field(default_factory=list, repr=False, compare=False)
+    """Figures ``figures`` names that are not written yet: (path, writer); ``write_figures`` runs them. Not part of
+    the JSON: a finished evaluation is written first, so a figure that fails (a full disk) cannot lose it."""
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object; blocks an agent does not have (None) are left out."""
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        return {k: v for k, v in asdict(self, dict_factory=_without_jobs).items() if v is not None}
+
+    def write_figures(self) -> list[str]:
+        """Write the pending figures, each on its own: a failure is reported as '<path>: <why>' in the returned
+        list (empty when all were written) and does not stop the others."""
+        failures = []
+        for path, job in self.figure_jobs:
+            try:
+                job()
+            except (OSError, ValueError) as err:
+                why = getattr(err, "strerror", None) or str(err)
+                failures.append(f"{path}: cannot write the figure ({why})")
+        self.figure_jobs = []
+        return failures
 
     def write(self, path: str | Path) -> None:
         """Write the JSON atomically (folders created)."""

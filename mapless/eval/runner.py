@@ -8,8 +8,10 @@ collisions) and their means with 95 % intervals.
 
 from __future__ import annotations
 
+import functools
 import math
 import platform
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,8 +151,10 @@ def evaluate(
     max_maps: int = 12,
     progress: bool = True,
 ) -> EvalResult:
-    """Evaluate ``agent`` on the first ``count`` episodes of ``env`` (all by default); returns the result and
-    writes top-down maps of the first ``max_maps`` episodes and a success-vs-distance plot to ``figures_dir``."""
+    """Evaluate ``agent`` on the first ``count`` episodes of ``env`` (all by default). With ``figures_dir``, the
+    result names top-down maps of the first ``max_maps`` episodes and a success-vs-distance plot there, which
+    ``result.write_figures()`` writes: after the result itself, so that no figure can lose it. Map file names
+    hold the episode's index and its id reduced to a safe slug (``figure_name``): ids come from data, never paths."""
     from mapless.eval.figures import plot_success_vs_distance, plot_topdown
 
     n = len(env.episodes) if count is None else min(count, len(env.episodes))
@@ -164,24 +168,33 @@ def evaluate(
             maps.append((rec, env.scene.navgrid, env.goal_position[[0, 2]].copy()))
         running = np.mean([r["success"] for r in records]), np.mean([r["spl"] for r in records])
         bar.set_postfix(success=f"{running[0]:.3f}", spl=f"{running[1]:.3f}")
-    # Figures are written only once every episode has run, so a failed run leaves earlier figures untouched.
-    figures = []
+    # Figures are written only once every episode has run (and the result is kept), so a failed run leaves
+    # earlier figures untouched.
+    jobs = []
     for i, (rec, grid, goal_xz) in enumerate(maps):
-        m = rec.metrics
-        path = Path(figures_dir) / f"episode_{i:03d}_{m['episode_id']}.png"
-        plot_topdown(
-            grid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz, start_xz=rec.positions_xz[0],
-            goal_xz=goal_xz, success_distance_m=env.config.task.success_distance_m, episode=m,
-            agent_name=agent_name, collided=rec.collided,
-        )
-        figures.append(str(path))
+        path = Path(figures_dir) / figure_name(i, rec.metrics["episode_id"])
+        jobs.append((str(path), functools.partial(
+            plot_topdown, grid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz,
+            start_xz=rec.positions_xz[0], goal_xz=goal_xz, success_distance_m=env.config.task.success_distance_m,
+            episode=rec.metrics, agent_name=agent_name, collided=rec.collided)))
     if figures_dir is not None and records:
         path = Path(figures_dir) / "success_vs_distance.png"
-        plot_success_vs_distance(records, path, agent_name=agent_name)
-        figures.append(str(path))
+        jobs.append((str(path), functools.partial(plot_success_vs_distance, records, path, agent_name=agent_name)))
     return EvalResult(agent=agent_name, preset=env.config.name, seed=seed, num_episodes=n,
-                      aggregate=aggregate(records), episodes=records, figures=figures, config=env.config.to_dict(),
-                      versions=software_versions())
+                      aggregate=aggregate(records), episodes=records, figures=[p for p, _ in jobs],
+                      config=env.config.to_dict(), versions=software_versions(), figure_jobs=jobs)
+
+
+FIGURE_ID_CHARS = 40
+"""At most this many characters of an episode id go into a figure's file name."""
+
+
+def figure_name(index: int, episode_id: Any) -> str:
+    """``episode_<index>_<slug>.png``: the id's letters, digits, '_' and '-' (other runs of characters become one
+    '-'), at most ``FIGURE_ID_CHARS`` of them; the index alone keeps names distinct. An id such as
+    ``../../victim`` or one with a NUL byte can never name a path outside the figures folder."""
+    slug = re.sub(r"[^A-Za-z0-9_-]+", "-", str(episode_id)).strip("-")[:FIGURE_ID_CHARS].strip("-")
+    return f"episode_{index:03d}_{slug}.png" if slug else f"episode_{index:03d}.png"
 
 
 def evaluate_agent(
