@@ -4,11 +4,14 @@ the resume-or-start both trainers use.
 A checkpoint is a plain dict of tensors and containers with a ``format`` string naming its kind. It is written to a
 unique temporary file, fsynced and renamed over its path (``mapless.atomic``), so a crash leaves the old file or the
 new one, never a truncated one; it is read on CPU with ``torch.load(weights_only=True)``, so a file holding pickled
-objects or code is refused.
+objects or code is refused. Its weights (``model``) carry a content hash (``model_sha256``, written at save) that
+every read verifies, and a read refuses weights that are not a dict of tensors or hold NaN or infinity: a damaged
+file or a diverged run never loads and evaluates.
 """
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 import random
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -29,10 +32,50 @@ class CheckpointError(MaplessError):
     """A checkpoint that cannot be read, is not of the expected kind, or does not belong to the run using it."""
 
 
+class DivergedError(MaplessError):
+    """A training run whose loss or weights became NaN or infinite; its last good checkpoint is kept."""
+
+
+def weights_digest(weights: Mapping[str, torch.Tensor]) -> str:
+    """The hex sha256 of a state dict's names, dtypes, shapes and bytes (the ``model_sha256`` of a checkpoint)."""
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        t = weights[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def nonfinite_weights(weights: Mapping[str, torch.Tensor]) -> list[str]:
+    """The names of the floating-point tensors of ``weights`` holding a NaN or an infinity."""
+    return [name for name, t in weights.items()
+            if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())]
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """Write ``state`` to ``path`` atomically (unique temporary + fsync + ``os.replace``, ``mapless.atomic``)."""
+    """Write ``state`` to ``path`` atomically (unique temporary + fsync + ``os.replace``, ``mapless.atomic``), its
+    ``model`` weights' content hash added as ``model_sha256``."""
+    if isinstance(state.get("model"), Mapping):
+        state = {**state, "model_sha256": weights_digest(state["model"])}
     with atomic_file(path, "wb") as f:
         torch.save(state, f)
+
+
+def check_weights(state: Mapping[str, Any], path: str | Path, kind: str,
+                  error: type[CheckpointError] = CheckpointError) -> None:
+    """Raise ``error`` naming ``path`` unless ``state['model']`` is a dict of tensors, every floating-point one
+    finite, matching the ``model_sha256`` stored at save (checkpoints written before the hash existed have none)."""
+    weights = state.get("model")
+    if not isinstance(weights, Mapping) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                                   for k, v in weights.items()):
+        raise error(f"{path}: its 'model' entry is a {type(weights).__name__}, not a dict of {kind} weight tensors")
+    bad = nonfinite_weights(weights)
+    if bad:
+        raise error(f"{path}: {len(bad)} of {len(weights)} weight tensors hold NaN or infinity (first: {bad[0]}); "
+                    "the run that wrote it diverged, or the file is damaged")
+    stored = state.get("model_sha256")
+    if stored is not None and stored != weights_digest(weights):
+        raise error(f"{path}: its weights do not match the content hash written with them: the file is damaged")
 
 
 def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: str,
@@ -58,6 +101,10 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     missing = [key for key in required if key not in state]
     if missing:
         raise error(f"{path}: {kind} checkpoint lacks {', '.join(missing)}")
+    if "model" in state:
+        check_weights(state, path, kind, error)
+    if "config" in state and not isinstance(state["config"], Mapping):
+        raise error(f"{path}: its 'config' entry is a {type(state['config']).__name__}, not a config dict")
     return state
 
 

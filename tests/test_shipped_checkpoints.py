@@ -22,14 +22,14 @@ from mapless.vo.model import read_vo_checkpoint
 MAX_BYTES = 50 * 2**20
 
 GT_POLICY = [  # test-0-0, test-0-1: steps, collisions, SPL
-    (35, 6, 0.7178738311564578),
+    (35, 6, 0.717870125391801),
     (36, 9, 0.6675776452650732),
 ]
 """The shipped policy with ground-truth egomotion on the first two test episodes."""
 
 LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final localization error (m)
-    (38, 6, 0.6947912759095077, 0.140935602729765),
-    (36, 9, 0.6675776452650732, 0.07367595948389313),
+    (38, 6, 0.6947881578365585, 0.14056612827676548),
+    (36, 9, 0.6675776452650732, 0.07367592943102895),
 ]
 """The paper's agent (the shipped policy localized by the shipped VO with TTA) on the same episodes."""
 

@@ -44,9 +44,12 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from mapless.checkpoint import (
+    DivergedError,
     all_rng_states,
+    checkpoint_config,
     load_optimizer,
     load_weights,
+    nonfinite_weights,
     resume_or_start,
     save_checkpoint,
     save_weights_only,
@@ -282,6 +285,9 @@ def export_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) 
     """A small shippable copy of a checkpoint: weights, config, stage, update and env steps, no optimizer;
     ``fp16`` stores the weights as float16 (loading restores float32 parameters)."""
     state = read_policy_checkpoint(checkpoint)
+    # what is shipped must load: the network its config describes takes every weight, by name and shape
+    load_weights(build_policy(checkpoint_config(state, checkpoint, PolicyCheckpointError)), state["model"], checkpoint,
+                 "policy", PolicyCheckpointError)
     small = {k: state[k] for k in CHECKPOINT_KEYS}
     small.update(format=CHECKPOINT_FORMAT, history=state.get("history", []))
     return save_weights_only(out, small, fp16)
@@ -343,6 +349,11 @@ class _PolicyRun:
                 "update": self.update, "env_steps": self.env_steps,
                 "rng": all_rng_states(world, {"sampling": self.generator}), "world_size": world,
                 "seed": self.config.policy_train.seed}
+        bad = nonfinite_weights(ckpt["model"])
+        if bad:  # identical on every rank (DDP averages the gradients), so every rank stops here
+            raise DivergedError(f"policy train: {len(bad)} weight tensors became NaN or infinite by update "
+                                f"{self.update} (lr {self.config.policy_train.lr:g}); not saved, {self.last_path} "
+                                "keeps the last good checkpoint")
         if self.info.is_main:
             save_checkpoint(self.last_path, ckpt)
 
@@ -412,6 +423,10 @@ def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns:
                 losses = ppo_minibatch_loss(run.ddp_model, r, index, adv, ret, tc)
             else:
                 losses = imitation_loss(run.ddp_model, r, index, ret if tc.il_value_loss else None, tc.value_coef)
+            if run.info.world_size == 1 and not bool(torch.isfinite(losses["total"].detach())):
+                loss = float(losses["total"].detach())
+                raise DivergedError(f"policy train: the {run.stage} loss is {loss:g} at update {run.update + 1} (lr "
+                                    f"{tc.lr:g}); stopped before that step, {run.last_path} keeps the last checkpoint")
             run.optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.max_grad_norm)

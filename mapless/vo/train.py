@@ -61,10 +61,13 @@ from tqdm import tqdm
 from mapless.actions import MOVE_FORWARD
 from mapless.checkpoint import (
     CheckpointError,
+    DivergedError,
     all_rng_states,
     average_weights,
+    checkpoint_config,
     load_optimizer,
     load_weights,
+    nonfinite_weights,
     resume_or_start,
     save_checkpoint,
     save_weights_only,
@@ -115,6 +118,8 @@ def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | 
         names = [str(path) for path in paths]
         state = {**state, "model": average_weights([s["model"] for s in states], names),
                  "averaged_from": [{"path": Path(path).name, "step": int(s["step"])} for path, s in zip(paths, states)]}
+    # what is shipped must load: the network its config describes takes every weight, by name and shape
+    load_weights(VOModel.from_config(checkpoint_config(state, paths[-1])), state["model"], paths[-1], "VO model")
     return save_weights_only(out, state, fp16)
 
 
@@ -204,6 +209,11 @@ class _Run:
     def save(self, *paths: Path) -> None:
         """Write this moment's checkpoint to ``paths`` (rank 0 only; every rank takes part in the snapshot)."""
         ckpt = self.snapshot()
+        bad = nonfinite_weights(ckpt["model"])
+        if bad:  # identical on every rank (DDP averages the gradients), so every rank stops here
+            raise DivergedError(f"vo train: {len(bad)} weight tensors became NaN or infinite by step "
+                                f"{self.progress.step} (lr {self.config.vo_train.lr:g}); not saved, "
+                                f"{self.last_path} keeps the last good checkpoint")
         if self.info.is_main:
             for path in paths:
                 save_checkpoint(path, ckpt)
@@ -325,6 +335,9 @@ def _train_epoch(run: _Run, train_data: Any, max_steps: int | None, bar: tqdm,
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.bf16):
             pred = run.ddp_model(torch.cat([aug.frames_t, aug.frames_t1], dim=1), vo_action(aug.action))
         loss = egomotion_loss(pred.float(), aug.egomotion, tc.rotation_weight)
+        if world == 1 and not bool(torch.isfinite(loss.detach())):  # (with ranks: the weights' check in save)
+            raise DivergedError(f"vo train: the loss is {float(loss.detach()):g} at step {p.step + 1} (lr {tc.lr:g});"
+                                f" stopped before that update, {run.last_path} keeps the last checkpoint")
         run.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         run.optimizer.step()
