@@ -113,14 +113,19 @@ def exit_with_parent(poll_s: float = 0.5) -> threading.Thread:
 class RunLog:
     """A training run's logs in ``out_dir``: JSON lines (``log.jsonl``, one strict-JSON object per event with its
     time) and TensorBoard events (``tb/``). ``enabled=False`` (ranks other than 0) writes nothing. ``append`` keeps
-    the lines of the run being resumed; TensorBoard drops events past ``purge_step``."""
+    the lines of the run being resumed, except those past its checkpoint: lines whose ``purge_key`` field ('update',
+    'step') exceeds ``purge_step`` (logged after the checkpoint by a run killed before the next one; the resumed
+    run logs them again) and a torn last line; TensorBoard drops its events past ``purge_step`` likewise."""
 
-    def __init__(self, out_dir: Path, *, append: bool, purge_step: int, enabled: bool = True) -> None:
+    def __init__(self, out_dir: Path, *, append: bool, purge_step: int, enabled: bool = True,
+                 purge_key: str | None = None) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
         self.file = self.writer = None
         if enabled:
             out_dir.mkdir(parents=True, exist_ok=True)
+            if append and purge_key is not None:
+                _purge_lines(out_dir / "log.jsonl", purge_key, purge_step)
             self.file = open(out_dir / "log.jsonl", "a" if append else "w", encoding="utf-8")
             self.writer = SummaryWriter(str(out_dir / "tb"), purge_step=purge_step)
 
@@ -140,3 +145,21 @@ class RunLog:
             self.writer.close()
         if self.file is not None:
             self.file.close()
+
+
+def _purge_lines(path: Path, key: str, last: int) -> None:
+    """Rewrite the JSON-lines log ``path`` (atomically) without the lines past ``last`` in ``key`` and without
+    lines that do not parse (a write cut short by SIGKILL)."""
+    from mapless.atomic import atomic_write_text
+
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            value = json.loads(line).get(key)
+        except (ValueError, AttributeError):
+            continue
+        if not (isinstance(value, int | float) and value > last):
+            kept.append(line)
+    atomic_write_text(path, "".join(f"{line}\n" for line in kept))

@@ -139,3 +139,20 @@ def test_a_figure_that_fails_does_not_lose_the_finished_result(tmp_path, episode
     assert result["num_episodes"] == 2 and len(result["figures"]) == 3
     assert len(lines) == 3 and all("cannot write the figure" in line for line in lines)
     assert {line.split(": ")[2] for line in lines} == set(result["figures"])
+
+
+def test_a_resumed_log_drops_the_lines_past_its_checkpoint(tmp_path):
+    """After SIGKILL between checkpoints, ``log.jsonl`` held update 21 twice once the run resumed from update 20:
+    the resumed run's log keeps what its checkpoint covers, drops the rest and a torn last line, and appends."""
+    from mapless.run_control import RunLog
+
+    log = tmp_path / "log.jsonl"
+    lines = [{"event": "start", "update": 0}] + [{"event": "update", "update": u} for u in range(1, 6)]
+    log.write_text("".join(json.dumps(line) + "\n" for line in lines) + '{"event": "upd')
+    run_log = RunLog(tmp_path, append=True, purge_step=3, purge_key="update")
+    run_log.event("resume", update=3)
+    run_log.event("update", update=4)
+    run_log.close()
+    got = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [(e["event"], e["update"]) for e in got] == [("start", 0), ("update", 1), ("update", 2), ("update", 3),
+                                                        ("resume", 3), ("update", 4)]

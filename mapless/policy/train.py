@@ -392,7 +392,8 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
         if state["world_size"] == info.world_size:
             set_rng_state(state["rng"][info.rank], {"sampling": generator})
     ddp_model = DistributedDataParallel(model) if info.world_size > 1 else model
-    run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main)
+    run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main,
+                     purge_key="update")
     return _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
                       env_steps), state is not None
 

@@ -272,7 +272,8 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     # Logs (rank 0 only): JSON lines appended on resume; TensorBoard drops events past the resumed step.
     if info.is_main and state is None:
         best_path.unlink(missing_ok=True)
-    run_log = RunLog(out_dir, append=state is not None, purge_step=progress.step, enabled=info.is_main)
+    run_log = RunLog(out_dir, append=state is not None, purge_step=progress.step, enabled=info.is_main,
+                     purge_key="step")
     run = _Run(config, info, model, ddp_model, optimizer, aug_rng, progress, run_log, StopRequest(), last_path,
                best_path, extra)
     event = {"event": "resume" if state is not None else "start", "exact": state is None or pending_rng is not None,
