@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -33,14 +34,19 @@ EPILOG = ("Start with 'mapless demo' (the shipped VO agent on test houses). Ever
 
 
 # ------------------------------------------------------------------------------------------------ arguments
-def _int_at_least(low: int) -> Callable[[str], int]:
+def _int_at_least(low: int, high: int | None = None, why: str = "") -> Callable[[str], int]:
+    """An integer >= ``low`` (and <= ``high``, ``why`` saying where that bound comes from)."""
     def parse(text: str) -> int:
+        if len(text.strip().lstrip("+-")) > 30:  # far beyond any bound; int() of 5000 digits is a ValueError
+            raise argparse.ArgumentTypeError(f"expected an integer of at most 30 digits, got {len(text)} characters")
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high}{why}, got {value}")
         return value
 
     parse.__name__ = f"integer >= {low}"
@@ -50,19 +56,54 @@ def _int_at_least(low: int) -> Callable[[str], int]:
 positive_int = _int_at_least(1)
 non_negative_int = _int_at_least(0)
 
+MAX_PAIRS = 10**8
+"""The most frame pairs ``vo collect --pairs`` asks for: ~10 TB of shards at the cpu preset, over 60 times the
+paper preset's 1.5M pairs; a larger count is a typo, refused before the manifest is built."""
 
-def positive_float(text: str) -> float:
+MAX_DRIFT_EPISODES = 100_000
+"""The most planner episodes ``vo eval --drift-episodes`` runs (days of simulation), refused before any VO
+evaluation; the split must hold them as well (``generate_split_episodes``)."""
+
+MAX_DEMO_HOUSES = min(p.houses.seed_range("test")[1] - p.houses.seed_range("test")[0] for p in PRESETS.values())
+"""Houses of the test split (``HouseConfig.split_seeds``), the most ``demo --houses`` can run."""
+
+MAX_THREADS = os.cpu_count() or 1
+"""The most torch threads ``--threads`` sets: this machine's CPU count (``os.cpu_count()``); more only slows
+inference, and torch crashes on absurd counts (a million threads)."""
+
+thread_count = _int_at_least(1, MAX_THREADS, " (this machine's CPU count)")
+demo_houses = _int_at_least(1, MAX_DEMO_HOUSES, " (the test split's houses)")
+
+
+def finite_float(text: str) -> float:
+    """A finite number (``float`` accepts 'nan' and 'inf', which no option means)."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
 
 
+def learning_rate(text: str) -> float:
+    """An Adam learning rate in (0, 1]: a larger one moves every weight by about its size at the first step."""
+    value = positive_float(text)
+    if value > 1.0:
+        raise argparse.ArgumentTypeError(f"must be at most 1 (an Adam learning rate; training diverges above it), "
+                                         f"got {text}")
+    return value
+
+
 def unit_float(text: str) -> float:
-    value = float(text)
+    value = finite_float(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return value
@@ -121,7 +162,7 @@ EPISODES = [
 MAX_EPISODE_STEPS = config_arg("--max-episode-steps", "task.max_episode_steps",
                                "end an episode after this many steps (default: the task's 500, PointNav's; fewer "
                                "for a quick look, which changes Success and SPL)", type=positive_int)
-MESH = [arg("--floor-y", type=float, default=None, help="floor height for meshes (default: the largest floor)"),
+MESH = [arg("--floor-y", type=finite_float, default=None, help="floor height for meshes (default: the largest floor)"),
         arg("--z-up", action="store_true", help="the mesh is z-up (rotate it to Habitat's y-up)")]
 SCENE_CACHE = [
     arg("--scene-cache", default=None, metavar="DIR",
@@ -327,7 +368,9 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
     path = Path(args.episodes_file) if args.episodes_file else None
     if path is not None and path.exists():
         episodes = load_episodes(path, allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
+        _check_envs_fed(config, len(episodes), str(path))
     else:
+        _check_envs_fed(config, config.policy_train.train_episodes, "policy train")
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
               file=sys.stderr)
@@ -338,6 +381,19 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
                            max_updates=args.max_updates, scenes_dir=args.scenes_dir)
     _print_run_summary(summary)
     return _signal_exit("policy train", summary)
+
+
+def _check_envs_fed(config: Config, episodes: int, source: str) -> None:
+    """MaplessError naming ``source`` before any env starts if ``episodes`` cannot give every environment of every
+    rank (``--num-envs`` x torchrun's world size) an episode of its own (``shard_episodes``)."""
+    from mapless.distributed import rank_and_world
+
+    world = rank_and_world()[1]
+    envs = config.policy_train.num_envs * world
+    if episodes < envs:
+        ranks = f" x {world} ranks" if world > 1 else ""
+        raise MaplessError(f"{source}: {episodes} training episodes cannot feed {envs} environments (--num-envs "
+                           f"{config.policy_train.num_envs}{ranks}); give more episodes or fewer environments")
 
 
 def cmd_vo_train(args: argparse.Namespace) -> int:
@@ -456,7 +512,11 @@ def cmd_scenes_generate(args: argparse.Namespace) -> int:
 
     config = _config(args)
     written = []
-    for sid in split_scene_ids(args.split, args.count, config, args.family):
+    try:
+        scene_ids = split_scene_ids(args.split, args.count, config, args.family)
+    except ValueError as err:
+        raise MaplessError(f"scenes generate: {err}") from err
+    for sid in scene_ids:
         path = Path(args.out) / (sid.replace("/", "_") + ".glb")
         save_mesh_glb(load_scene(sid, config).mesh, path)
         written.append(str(path))
@@ -573,8 +633,8 @@ COMMANDS = [
     Command(("demo",), "the VO agent (shipped checkpoints) on test houses: result JSON, maps and a GIF", [
         PRESET, arg("--odometry", default="fused", choices=("learned", "geometric", "fused"),
                     help="how the agent localizes (default: fused; learned = the paper's agent)"),
-        arg("--houses", "--episodes", dest="houses", type=positive_int, default=8,
-            help="test houses to run, one episode each (default: 8)"),
+        arg("--houses", "--episodes", dest="houses", type=demo_houses, default=8,
+            help=f"test houses to run, one episode each (default: 8, at most {MAX_DEMO_HOUSES})"),
         arg("--out", default="outputs/demo", help="output folder (default: outputs/demo)"),
         arg("--vo-checkpoint", default=None, help="VO checkpoint (default: the shipped one)"),
         arg("--policy-checkpoint", default=None, help="policy checkpoint (default: the shipped one)"),
@@ -590,7 +650,8 @@ COMMANDS = [
         arg("--vo-checkpoint", default=None, help="VO checkpoint (--agent vo)"),
         arg("--tta", action="store_true", help="VO test-time ensembling (Flip + Swap)"),
         ODOMETRY, CALIBRATION, REDWOOD_TABLE,
-        arg("--threads", type=positive_int, default=1, help="torch threads (default: 1, batch-1 inference)"),
+        arg("--threads", type=thread_count, default=1,
+            help="torch threads (default: 1, batch-1 inference; at most the CPU count)"),
         arg("--sample", action="store_true", help="sample the policy's actions instead of the argmax"),
         arg("--json", default="-", help="result JSON path (default: '-', stdout)"),
         arg("--figures", default=None, help="folder for top-down maps (default: next to --json)"),
@@ -622,8 +683,8 @@ COMMANDS = [
         config_arg("--linear-lr-decay", "policy_train.linear_lr_decay",
                    "ppo: decay the lr linearly to 0 over the stage (habitat's use_linear_lr_decay); also switches "
                    "it on when resuming a run", action="store_const", const=True),
-        config_arg("--lr", "policy_train.lr", "PPO Adam learning rate (default: habitat's 2.5e-4)",
-                   type=positive_float),
+        config_arg("--lr", "policy_train.lr", "PPO Adam learning rate in (0, 1] (default: habitat's 2.5e-4)",
+                   type=learning_rate),
         config_arg("--num-envs", "policy_train.num_envs",
                    "environments per rank (default: the preset's; more envs is a larger PPO batch)",
                    type=positive_int),
@@ -673,7 +734,8 @@ COMMANDS = [
     ], cmd_episodes_generate),
     Command(("vo", "collect"), "frame pairs along oracle trajectories, as tar shards + manifest (resumable)", [
         PRESET, arg("--split", default="train", choices=SPLITS, help="split (default: train)"),
-        arg("--pairs", type=positive_int, required=True, help="number of pairs to have in the end"),
+        arg("--pairs", type=_int_at_least(1, MAX_PAIRS), required=True,
+            help=f"number of pairs to have in the end (at most {MAX_PAIRS:.0e})"),
         arg("--out", default="outputs/vo_data", help="dataset root (default: outputs/vo_data)"),
         arg("--workers", type=non_negative_int, default=1, help="worker processes (0: in this process)"),
         config_arg("--families", "vo_data.families", "house families, comma-separated (default: apartment)",
@@ -701,7 +763,7 @@ COMMANDS = [
                    "emulated and ~14x slower on AVX2-only ones)",
                    action="store_const", const=True),
         config_arg("--lr", "vo_train.lr", "Adam learning rate (default: the paper's 1e-4); resuming with a lower "
-                   "one continues at it (a step decay by hand)", type=positive_float),
+                   "one continues at it (a step decay by hand)", type=learning_rate),
         config_arg("--workers", "vo_train.num_workers", "DataLoader worker processes (default: the preset's; 0 = "
                    "in this process)", type=non_negative_int),
         config_arg("--derotate", "vo.derotate", "de-rotate frame t+1 of turn pairs by the commanded yaw before the "
@@ -732,8 +794,9 @@ COMMANDS = [
             help="house families of the data (default: the checkpoint's; others = transfer)"),
         arg("--tta", action="store_true", help="also with the paper's test-time ensembling"),
         arg("--json", default=None, help="also write the result JSON here"),
-        arg("--drift-episodes", type=non_negative_int, default=0,
-            help="also measure pose drift along this many planner episodes of --split (0 = off)"),
+        arg("--drift-episodes", type=_int_at_least(0, MAX_DRIFT_EPISODES), default=0,
+            help=f"also measure pose drift along this many planner episodes of --split (0 = off; at most "
+                 f"{MAX_DRIFT_EPISODES})"),
         arg("--drift-max-steps", type=positive_int, default=None, help="cap on env steps per drift episode"),
         arg("--seed", type=non_negative_int, default=0, help="seed of drift episodes (generation and env resets)"),
         arg("--figures", default=None, help="folder for drift plots (default: next to --json)"),
@@ -765,7 +828,8 @@ COMMANDS = [
         arg("--split", default="val", choices=SPLITS, help="split (default: val)"),
         arg("--pairs", type=positive_int, default=300, help="pairs timed (default: 300)"),
         arg("--warmup", type=non_negative_int, default=10, help="untimed pairs first (default: 10)"),
-        arg("--threads", type=positive_int, default=1, help="torch threads (default: 1, one core)"),
+        arg("--threads", type=thread_count, default=1,
+            help="torch threads (default: 1, one core; at most the CPU count)"),
     ], cmd_bench_odometry),
     Command(("report",), "paper-style Table 1 / Table 2 (markdown + PNG) from 'mapless eval' JSONs", [
         arg("results", nargs="+", help="result JSONs written by 'mapless eval --json'"),

@@ -102,15 +102,17 @@ def test_table1_groups_seeds_with_a_t_interval(tmp_path):
         assert any(skipped in n and why in n for n in t.notes), (skipped, notes)
 
 
-def test_single_seed_uses_the_aggregate_interval(tmp_path):
+def test_single_seed_mean_and_interval_come_from_its_episodes(tmp_path):
+    """One seed: the cell's mean and its 95 % interval both from the per-episode values (the stored aggregate
+    of these fixtures says [0.70, 0.88]; an edited file once showed one source's mean in the other's interval)."""
     t = table1(load_results(write(tmp_path, ablation())))
     swap = next(d for d in t.data if d.get("swap") is True)
     assert swap["seeds"] == 1
     assert (swap["success"]["mean"], swap["success"]["ci95_low"], swap["success"]["ci95_high"]) == pytest.approx(
-        (0.80, 0.70, 0.88))
+        (0.80, 0.6696, 0.8876), abs=1e-4)
     planner = t.rows[0]
     assert planner[:8] == ["planner", "—", "—", "—", "—", "—", "—", "1"]
-    assert planner[8] == "98.0 [95.0, 99.5]"
+    assert planner[8] == "98.0 [89.5, 99.6]"
     assert planner[11] == "—"  # no localization error without an estimate
 
 
@@ -146,6 +148,8 @@ def test_single_seed_interval_from_an_old_result_is_clipped_to_the_range(tmp_pat
     # A result written before intervals were bounded: its aggregate localization interval goes below 0.
     r = result("vo", 0.9, 0.7, vo={})
     r["aggregate"]["localization_error_m"] = {"mean": 0.3, "ci95_low": -0.1, "ci95_high": 0.7}
+    for e in r["episodes"]:  # no per-episode values: the stored aggregate is all there is
+        e.pop("localization_error_m", None)
     stat = table1(load_results(write(tmp_path, [r]))).data[0]["localization_error_m"]
     assert (stat["ci95_low"], stat["ci95_high"]) == (0.0, 0.7)
 
@@ -167,7 +171,7 @@ def test_markdown_has_header_and_cells(tmp_path):
     md = to_markdown(t)
     assert "| Row | Encoder | Emb. | Flip | Swap | TTA | Pairs | Seeds | Success | SPL | SoftSPL | Loc. err (m) |" in md
     assert "| 1 | resnet18 | 2FC | ✓ |  |  | 500k | 3 | 92.0 [" in md
-    assert "98.0 [95.0, 99.5]" in md
+    assert "98.0 [89.5, 99.6]" in md
     assert md.startswith("## Table 1")
 
 

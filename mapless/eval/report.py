@@ -2,9 +2,11 @@
 
 Only result files are read, never checkpoints, so a report can be rebuilt anywhere the JSONs are. Several results
 that share a table row are seeds: a cell is the mean over seeds of each seed's episode mean, with a 95 % interval
-that is a Student-t interval over the seed means for two or more seeds and the result's own ``aggregate`` interval
-(over episodes) for one seed. Success, SPL and SoftSPL are shown in percent like the paper ("94.0 [92.1, 95.9]"),
-the localization error in metres.
+that is a Student-t interval over the seed means for two or more seeds and, for one seed, the interval over its
+episodes (``mean_ci95``, as the evaluation computes its ``aggregate``). Mean and interval always come from the
+same numbers, the per-episode values; the stored ``aggregate`` is used only for a metric no episode holds.
+Success, SPL and SoftSPL are shown in percent like the paper ("94.0 [92.1, 95.9]"), the localization error in
+metres.
 
 Rows and what goes where:
 
@@ -15,13 +17,16 @@ Rows and what goes where:
 * Table 2 holds, for every VO variant with at least one transfer result (evaluated out of domain, or fine-tuned),
   one row per (training families, eval family, fine-tuned), in-domain rows included so the drop is visible.
 
-Every input must be a valid result (``EvalResult.load``): a file that is not one stops the report, naming it.
+Every input must be a valid result (``EvalResult.from_dict``) whose entries the tables read have their types
+(``config`` an object, ``preset`` a string, ``vo`` / ``policy`` objects with string checkpoints, numeric ``flip_p``,
+...; ``load_results``): a file that is not one stops the report, naming it.
 Valid results of another preset than the majority, of agents beyond the paper's (``vo-fused``, ...), duplicates
 and rows that do not fit a table are skipped with a note naming the file.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -32,6 +37,7 @@ import numpy as np
 from scipy.stats import t as t_dist
 
 from mapless.atomic import atomic_save, atomic_write_text
+from mapless.errors import MaplessError
 from mapless.eval.result import VO_AGENTS, EvalResult
 from mapless.plain import json_safe
 from mapless.task.metrics import mean_ci95
@@ -63,10 +69,69 @@ class Table:
 
 # ------------------------------------------------------------------------------------------------ loading
 def load_results(paths: list[str | Path]) -> list[dict[str, Any]]:
-    """Read result JSONs written by ``mapless eval`` (``EvalResult.load``: a file that cannot be read, is not JSON
-    or is not a result raises ``MaplessError`` naming it); each result's dict gets ``_file`` (its path) for
-    notes."""
-    return [{**EvalResult.load(path).to_dict(), "_file": str(path)} for path in paths]
+    """Read result JSONs written by ``mapless eval``; each result's dict gets ``_file`` (its path) for notes.
+    ``MaplessError`` naming the file when it cannot be read, is not JSON (nesting too deep and integers too long
+    for Python included), is not a result (``EvalResult.from_dict``) or has an entry the tables read of another
+    type (``_check_types``)."""
+    return [_load_result(Path(path)) for path in paths]
+
+
+def _load_result(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise MaplessError(f"{path}: cannot read result file ({err.strerror or err})") from err
+    except RecursionError:
+        raise MaplessError(f"{path}: not a valid result JSON (nested deeper than Python's JSON decoder "
+                           "reads)") from None
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError, or an integer of too many digits
+        raise MaplessError(f"{path}: not a valid result JSON ({str(err).split(';')[0]})") from err
+    if isinstance(data, dict):
+        _check_types(data, str(path), TOP_TYPES, "")
+    result = EvalResult.from_dict(data, str(path)).to_dict()
+    for block, types in (("vo", VO_TYPES), ("policy", POLICY_TYPES)):
+        if isinstance(result.get(block), dict):
+            _check_types(result[block], str(path), types, f"{block}.")
+    for i, e in enumerate(result["episodes"]):
+        loc = e.get("localization_error_m")
+        if loc is not None and loc < 0:
+            raise MaplessError(f"{path}: episode {i}: 'localization_error_m' must be >= 0, got {loc!r}")
+    return {**result, "_file": str(path)}
+
+
+_TEXT, _INT, _NUMBER, _FLAG = "a string", "an integer", "a number", "true or false"
+_OBJECT, _TEXTS = "an object", "a list of strings"
+TOP_TYPES = {"config": _OBJECT, "preset": _TEXT, "seed": _INT, "episodes_family": _TEXT, "episodes_source": _TEXT,
+             "vo": _OBJECT, "policy": _OBJECT}
+"""The types of the result entries the tables read (each may also be null or absent)."""
+VO_TYPES = {"checkpoint": _TEXT, "encoder": _TEXT, "embedding": _TEXT, "modalities": _TEXT, "fc_layers": _INT,
+            "flip_p": _NUMBER, "swap_p": _NUMBER, "tta": _FLAG, "train_pairs": _INT, "families": _TEXTS,
+            "init": _TEXT, "init_families": _TEXTS, "seed": _INT}
+"""The types of the ``vo`` block's entries the tables read."""
+POLICY_TYPES = {"checkpoint": _TEXT}
+"""The types of the ``policy`` block's entries the tables read."""
+
+
+def _has_type(value: Any, kind: str) -> bool:
+    if kind == _TEXTS:
+        return isinstance(value, list) and all(isinstance(v, str) for v in value)
+    if kind in (_INT, _NUMBER) and isinstance(value, bool):
+        return False
+    return isinstance(value, {_TEXT: str, _INT: int, _NUMBER: (int, float), _FLAG: bool, _OBJECT: dict}[kind])
+
+
+def _check_types(data: dict[str, Any], source: str, types: dict[str, str], prefix: str) -> None:
+    """MaplessError naming ``source`` and the entry unless each entry of ``types`` in ``data`` is null or of its
+    type (``config.name`` a string as well: it stands in for a missing ``preset``)."""
+    for key, kind in types.items():
+        value = data.get(key)
+        if value is not None and not _has_type(value, kind):
+            text = repr(value)
+            text = text if len(text) <= 60 else text[:57] + "..."
+            raise MaplessError(f"{source}: '{prefix}{key}' must be {kind}, got {type(value).__name__} {text}")
+    config = data.get("config")
+    if not prefix and isinstance(config, dict) and config.get("name") is not None:
+        _check_types(config, source, {"name": _TEXT}, "config.")
 
 
 def _name(result: dict[str, Any], index: int) -> str:
@@ -81,17 +146,28 @@ def t975(df: int) -> float:
     return float(t_dist.ppf(0.975, df))
 
 
-def _episode_mean(result: dict[str, Any], metric: str) -> float | None:
-    """Mean of ``metric`` over a result's episodes (finite values), else its aggregate mean, else None."""
+def _seed_stat(result: dict[str, Any], metric: str, bounds: tuple[float, float]) -> dict[str, float] | None:
+    """One result's mean of ``metric`` and its 95 % interval, both from the same numbers: its episodes' finite
+    values (``mean_ci95``, the evaluation's own aggregate, clipped to ``bounds``) or, when no episode holds the
+    metric, its ``aggregate`` entry (clipped too: results written before intervals were bounded may hold a
+    negative end; NaN ends where it has none). None when neither has a mean; MaplessError naming the file for an
+    aggregate whose mean lies outside its own interval."""
     values = [e[metric] for e in result["episodes"] if isinstance(e, dict) and e.get(metric) is not None]
     x = np.asarray(values, dtype=np.float64)
     x = x[np.isfinite(x)]
     if len(x):
-        return float(x.mean())
-    agg = result["aggregate"].get(metric)
-    if isinstance(agg, dict) and agg.get("mean") is not None and math.isfinite(agg["mean"]):
-        return float(agg["mean"])
-    return None
+        stat = mean_ci95(x, lower=None)
+    else:
+        agg = result["aggregate"].get(metric)
+        if not (isinstance(agg, dict) and agg.get("mean") is not None and math.isfinite(agg["mean"])):
+            return None
+        stat = {k: math.nan if agg.get(k) is None else float(agg[k]) for k in ("mean", "ci95_low", "ci95_high")}
+        if not stat["ci95_low"] <= stat["mean"] <= stat["ci95_high"] and not math.isnan(stat["ci95_low"] +
+                                                                                        stat["ci95_high"]):
+            raise MaplessError(f"{result.get('_file', 'a result')}: aggregate {metric!r}: the mean {agg['mean']!r} "
+                               f"is outside its interval [{agg.get('ci95_low')!r}, {agg.get('ci95_high')!r}]")
+    return {"mean": float(stat["mean"]), "ci95_low": max(bounds[0], float(stat["ci95_low"])),
+            "ci95_high": min(bounds[1], float(stat["ci95_high"]))}
 
 
 def seed_interval(results: list[dict[str, Any]], metric: str,
@@ -100,13 +176,14 @@ def seed_interval(results: list[dict[str, Any]], metric: str,
 
     Two or more seeds: mean +- t(0.975, n - 1) * sd / sqrt(n) over the seed means (sd with ddof 1), clipped to
     ``bounds`` (a rate cannot leave [0, 1], a distance cannot go below 0, however few the seeds). One seed: the
-    result's ``aggregate`` interval (over its episodes), or ``mean_ci95`` of its episodes if the aggregate lacks it,
-    clipped to ``bounds`` as well (results written before intervals were bounded may hold a negative end).
+    interval over its episodes (``_seed_stat``), clipped to ``bounds`` as well. A seed's mean and its interval come
+    from the same numbers, its episodes' values, so an edited ``aggregate`` cannot put a cell's mean outside its
+    interval.
     """
-    have = [(r, m) for r in results if (m := _episode_mean(r, metric)) is not None]
+    have = [(r, stat) for r in results if (stat := _seed_stat(r, metric, bounds)) is not None]
     if not have:
         return None
-    means = np.array([m for _, m in have], dtype=np.float64)
+    means = np.array([stat["mean"] for _, stat in have], dtype=np.float64)
     n = len(means)
     mean = float(means.mean())
     if n >= 2:
@@ -115,13 +192,8 @@ def seed_interval(results: list[dict[str, Any]], metric: str,
         return {"mean": mean, "ci95_low": max(bounds[0], mean - half), "ci95_high": min(bounds[1], mean + half),
                 "seeds": n, "sd": sd,
                 "seed_means": means.tolist(), "interval": "t over seeds"}
-    result = have[0][0]
-    agg = result["aggregate"].get(metric)
-    if not (isinstance(agg, dict) and agg.get("ci95_low") is not None and agg.get("ci95_high") is not None):
-        agg = mean_ci95([e[metric] for e in result["episodes"] if e.get(metric) is not None],
-                        lower=bounds[0] if math.isfinite(bounds[0]) else None, upper=bounds[1])
-    low, high = max(bounds[0], float(agg["ci95_low"])), min(bounds[1], float(agg["ci95_high"]))
-    return {"mean": mean, "ci95_low": low, "ci95_high": high, "seeds": 1,
+    stat = have[0][1]
+    return {"mean": mean, "ci95_low": stat["ci95_low"], "ci95_high": stat["ci95_high"], "seeds": 1,
             "sd": None, "seed_means": means.tolist(), "interval": "aggregate over episodes"}
 
 

@@ -472,8 +472,7 @@ def train_policy(
     stage, else PolicyCheckpointError naming the file, which stays untouched). ``max_updates`` stops (after a
     checkpoint) once this many updates have run in total: the next call continues. SIGINT / SIGTERM (``StopRequest``)
     stop it after the current update, checkpointed; the summary's ``signal`` names the signal (else None).
-    ``scene_cache``: where the scenes' preparation is kept across envs and runs (a folder, True: the default one,
-    False: none; ``mapless.scenes.scene_cache``).
+    ``scene_cache``: where scenes' preparation is kept (a folder, True: the default, False: none).
     """
     if stage not in STAGES:
         raise ValueError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")

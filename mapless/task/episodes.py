@@ -19,6 +19,7 @@ import gzip
 import json
 import math
 import sys
+import unicodedata
 import warnings
 import zlib
 from collections.abc import Iterator
@@ -45,6 +46,11 @@ from mapless.task.json_stream import ObjectArrayReader, StreamJSONError
 
 class EpisodeError(MaplessError):
     """A malformed episodes file or an episode that does not fit its scene; the message names both."""
+
+
+MAX_SCENE_EPISODES = 100_000
+"""The most episodes ``generate_scene_episodes`` makes in one scene (``episodes generate --scene``): far more than
+any PointNav split holds per scene, few enough that a mistyped count fails at once instead of running for days."""
 
 
 @dataclass(frozen=True)
@@ -84,9 +90,11 @@ def generate_scene_episodes(
     id_prefix: str = "",
 ) -> list[Episode]:
     """``count`` episodes in one scene by Habitat's generator rules (raises EpisodeError if the scene cannot
-    give them within a generous number of tries)."""
+    give them within a generous number of tries, or if ``count`` is outside [1, ``MAX_SCENE_EPISODES``])."""
     if count < 1:
         raise EpisodeError(f"{scene.scene_id}: asked for {count} episodes; need at least 1")
+    if count > MAX_SCENE_EPISODES:
+        raise EpisodeError(f"{scene.scene_id}: asked for {count} episodes in one scene; at most {MAX_SCENE_EPISODES}")
     grid = scene.navgrid
     good = [i for i in range(1, len(grid.island_radius)) if grid.island_radius[i] >= island_radius_min_m]
     if not good:
@@ -133,10 +141,15 @@ def generate_split_episodes(
     """``count`` episodes over the procedural scenes of ``split``, ``episodes_per_scene`` per house in seed
     order; deterministic in (split, count, config, family, seed). ``progress`` shows a bar of houses on stderr;
     ``scene_cache`` (a folder, True: the default one, False: none; ``mapless.scenes.scene_cache``) keeps each
-    scene's preparation for the envs that later run the episodes."""
+    scene's preparation for the envs that later run the episodes. EpisodeError before any work if ``count`` is
+    below 1 or above what the split holds (its houses, ``HouseConfig.split_seeds``, times ``episodes_per_scene``)."""
     if count < 1:
         raise EpisodeError(f"asked for {count} episodes; need at least 1")
     per = config.episodes.episodes_per_scene
+    start, stop = config.houses.seed_range(split)
+    if count > (stop - start) * per:
+        raise EpisodeError(f"asked for {count} episodes of split {split!r}, which holds at most {(stop - start) * per} "
+                           f"({stop - start} houses of {per} episodes each, preset {config.name!r})")
     n_scenes = math.ceil(count / per)
     episodes: list[Episode] = []
     scene_ids = split_scene_ids(split, n_scenes, config, family)
@@ -185,13 +198,24 @@ def load_episodes(
     Habitat's are; an absolute one or one climbing out with '..' is an EpisodeError unless
     ``allow_outside_scenes_dir``. A start rotation must be yaw-only (``ROTATION_TILT_TOLERANCE_RAD``); one that is
     not a unit quaternion (``ROTATION_NORM_TOLERANCE``) is normalised with one ``UserWarning`` per file.
+
+    Types are checked, never converted: positions, rotations, ``goals[0].radius`` (positive; default 0.2) and
+    ``info.geodesic_distance`` (null: unknown) must be JSON numbers, not strings or booleans, and finite; an
+    integer with more digits than Python converts (``sys.get_int_max_str_digits``) is an EpisodeError naming it.
+    ``episode_id`` must be a string (an integer is read as its decimal text) and ``scene_id`` a string, neither
+    holding a control character such as NUL (ids name figure files and log lines); a wrong type is an
+    EpisodeError. Ids that occur more than once in one file are kept,
+    with one ``UserWarning`` per file (results and logs name episodes by id, so those are ambiguous); files of a
+    ``content/`` folder may reuse each other's ids. JSON nested deeper than Python decodes is an EpisodeError.
     ``progress`` shows a bar of the compressed bytes read on stderr (when reading takes over a second)."""
     if limit is not None and limit < 1:
         raise EpisodeError(f"{path}: asked for {limit} episodes; need at least 1")
     path = Path(path)
     episodes: list[Episode] = []
     unnormalised: dict[Path, list[tuple[str, float]]] = {}
-    with closing(_iter_episodes(path, allow_outside_scenes_dir, progress, limit is None, unnormalised)) as stream:
+    duplicates: dict[Path, list[tuple[str, int, int]]] = {}
+    with closing(_iter_episodes(path, allow_outside_scenes_dir, progress, limit is None, unnormalised,
+                                duplicates)) as stream:
         for episode in stream:
             episodes.append(episode)
             if limit is not None and len(episodes) >= limit:
@@ -199,22 +223,30 @@ def load_episodes(
     for file, bad in unnormalised.items():
         warnings.warn(f"{file}: {len(bad)} episode(s) with a start_rotation that is not a unit quaternion (first: "
                       f"episode {bad[0][0]!r}, norm {bad[0][1]:.6g}); normalised", UserWarning, stacklevel=2)
+    for file, dups in duplicates.items():
+        warnings.warn(f"{file}: {len(dups)} episode(s) reuse an earlier episode's id (first: {dups[0][0]!r}, "
+                      f"episodes {dups[0][1]} and {dups[0][2]}); results and logs name episodes by id, so these are "
+                      "ambiguous", UserWarning, stacklevel=2)
     return episodes
 
 
 def _iter_episodes(path: Path, allow_outside: bool, progress: bool, read_all: bool,
-                   unnormalised: dict[Path, list[tuple[str, float]]]) -> Iterator[Episode]:
+                   unnormalised: dict[Path, list[tuple[str, float]]],
+                   duplicates: dict[Path, list[tuple[str, int, int]]]) -> Iterator[Episode]:
     """The episodes of ``path``, then those of its ``content/`` folder if it has none itself; (episode id,
-    quaternion norm) of every start rotation that is not a unit one goes to ``unnormalised[file]``. ``read_all``:
+    quaternion norm) of every start rotation that is not a unit one goes to ``unnormalised[file]``, (id, first
+    index, index) of every id seen before in the same file to ``duplicates[file]``. ``read_all``:
     the caller reads to the end, so a bad episode is reported only once the rest of the file is known to be
     valid JSON (else the JSON error, as ``json.load`` would)."""
     if not path.is_file():
         raise EpisodeError(f"{path}: no such episodes file")
     count = 0
+    first_index: dict[str, int] = {}
     bar = tqdm(total=path.stat().st_size, desc=f"reading {path.name}", unit="B", unit_scale=True, file=sys.stderr,
                disable=not progress, delay=1.0, mininterval=0.5)
     with open(path, "rb") as raw, gzip.open(raw, "rt", encoding="utf-8") as text, bar:
-        reader = ObjectArrayReader(text, "episodes", on_read=lambda _: bar.update(raw.tell() - bar.n))
+        reader = ObjectArrayReader(text, "episodes", on_read=lambda _: bar.update(raw.tell() - bar.n),
+                                   parse_int=_parse_int)
         try:
             items = reader.items()
             for index, item in enumerate(items):
@@ -229,6 +261,11 @@ def _iter_episodes(path: Path, allow_outside: bool, progress: bool, read_all: bo
                     raise
                 if abs(norm - 1.0) > ROTATION_NORM_TOLERANCE:
                     unnormalised.setdefault(path, []).append((episode.episode_id, norm))
+                if episode.episode_id in first_index:
+                    duplicates.setdefault(path, []).append((episode.episode_id, first_index[episode.episode_id],
+                                                            index))
+                else:
+                    first_index[episode.episode_id] = index
                 count += 1
                 yield episode
         except (OSError, EOFError, zlib.error) as err:
@@ -240,7 +277,7 @@ def _iter_episodes(path: Path, allow_outside: bool, progress: bool, read_all: bo
     content = path.parent / "content"
     if not count and content.is_dir():
         for sub in sorted(content.glob("*.json.gz")):
-            yield from _iter_episodes(sub, allow_outside, progress, read_all, unnormalised)
+            yield from _iter_episodes(sub, allow_outside, progress, read_all, unnormalised, duplicates)
 
 
 def _check_inside_scenes_dir(episode: Episode, path: Path) -> None:
@@ -251,16 +288,66 @@ def _check_inside_scenes_dir(episode: Episode, path: Path) -> None:
                            "--allow-outside-scenes-dir (allow_outside_scenes_dir=True) to read it anyway")
 
 
-def _vector(value: Any, n: int, what: str, where: str) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise EpisodeError(f"{where}: '{what}' must be a list of {n} numbers")
+class _OversizedInt:
+    """An integer literal with more digits than Python converts (``sys.get_int_max_str_digits``), kept as its digit
+    count so that the check of the episode holding it can name the episode."""
+
+    def __init__(self, digits: int) -> None:
+        self.digits = digits
+
+    def __repr__(self) -> str:
+        return f"<an integer of {self.digits} digits>"
+
+
+def _parse_int(text: str) -> int | _OversizedInt:
     try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as err:
-        raise EpisodeError(f"{where}: '{what}' must be a list of {n} numbers") from err
-    if not all(math.isfinite(v) for v in out):
+        return int(text)
+    except ValueError:
+        return _OversizedInt(len(text.lstrip("-")))
+
+
+def _short(value: Any, chars: int = 60) -> str:
+    """``repr(value)``, cut to ``chars`` characters for a one-line message."""
+    text = repr(value)
+    return text if len(text) <= chars else text[: chars - 3] + "..."
+
+
+def _number(value: Any, what: str, where: str) -> float:
+    """A JSON number as a float; EpisodeError for another type (strings and booleans included), an integer too
+    long to read or a value that is not finite."""
+    if isinstance(value, _OversizedInt):
+        raise EpisodeError(f"{where}: '{what}' holds an integer of {value.digits} digits (Python reads at most "
+                           f"{sys.get_int_max_str_digits() or 'unlimited'})")
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise EpisodeError(f"{where}: '{what}' must be a number, got {type(value).__name__} {_short(value)}")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer beyond float's range
+        out = math.inf
+    if not math.isfinite(out):
         raise EpisodeError(f"{where}: '{what}' has a non-finite value")
     return out
+
+
+def _vector(value: Any, n: int, what: str, where: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise EpisodeError(f"{where}: '{what}' must be a list of {n} numbers, got {_short(value)}")
+    return tuple(_number(v, f"{what}[{i}]", where) for i, v in enumerate(value))
+
+
+def _text_id(value: Any, what: str, where: str, *, integer_ok: bool) -> str:
+    """A string id (an integer one as its decimal text if ``integer_ok``); EpisodeError for another type or a
+    control character (NUL, newline, ...)."""
+    if integer_ok and isinstance(value, int) and not isinstance(value, bool):
+        value = str(value)
+    if not isinstance(value, str):
+        raise EpisodeError(f"{where}: '{what}' must be a string, got {type(value).__name__} {_short(value)}")
+    bad = next((c for c in value if unicodedata.category(c) == "Cc"), None)
+    if bad is not None:
+        name = "NUL" if bad == "\0" else f"U+{ord(bad):04X}"
+        raise EpisodeError(f"{where}: '{what}' {_short(value)} holds a control character ({name}); ids name figure "
+                           "files and log lines")
+    return value
 
 
 def _parse_episode(e: Any, path: Path, index: int) -> tuple[Episode, float]:
@@ -271,22 +358,25 @@ def _parse_episode(e: Any, path: Path, index: int) -> tuple[Episode, float]:
     for key in ("episode_id", "scene_id", "start_position", "start_rotation", "goals"):
         if key not in e:
             raise EpisodeError(f"{where} has no '{key}'")
-    where = f"{path}: episode {e['episode_id']!r}"
+    episode_id = _text_id(e["episode_id"], "episode_id", where, integer_ok=True)
+    where = f"{path}: episode {episode_id!r}"
+    scene_id = _text_id(e["scene_id"], "scene_id", where, integer_ok=False)
     goals = e["goals"]
     if not isinstance(goals, list) or not goals or not isinstance(goals[0], dict) or "position" not in goals[0]:
         raise EpisodeError(f"{where}: 'goals' must be a non-empty list of objects with a 'position'")
     rotation, norm = _yaw_rotation(e["start_rotation"], where)
-    info = e.get("info") or {}
-    geo = info.get("geodesic_distance") if isinstance(info, dict) else None
+    info = e.get("info")
+    if info is not None and not isinstance(info, dict):
+        raise EpisodeError(f"{where}: 'info' must be an object, got {type(info).__name__} {_short(info)}")
+    geo = (info or {}).get("geodesic_distance")
+    geo = math.nan if geo is None else _number(geo, "info.geodesic_distance", where)
     radius = goals[0].get("radius")
-    try:
-        geo = float("nan") if geo is None else float(geo)
-        radius = 0.2 if radius is None else float(radius)
-    except (TypeError, ValueError) as err:
-        raise EpisodeError(f"{where}: 'info.geodesic_distance' and 'goals[0].radius' must be numbers") from err
+    radius = 0.2 if radius is None else _number(radius, "goals[0].radius", where)
+    if radius <= 0:
+        raise EpisodeError(f"{where}: 'goals[0].radius' must be positive, got {radius}")
     return Episode(
-        episode_id=str(e["episode_id"]),
-        scene_id=str(e["scene_id"]),
+        episode_id=episode_id,
+        scene_id=scene_id,
         start_position=_vector(e["start_position"], 3, "start_position", where),
         start_rotation=rotation,
         goal_position=_vector(goals[0]["position"], 3, "goals[0].position", where),

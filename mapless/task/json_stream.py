@@ -5,12 +5,16 @@ one decoded item at a time, so a caller that needs the first N items reads only 
 the other members' values are decoded by the standard library's ``json.JSONDecoder.raw_decode``; the object and
 array punctuation around them is parsed here with the same rules and messages as ``json``'s own parser, so a
 malformed file read to its end fails with the error ``json.load`` gives (``StreamJSONError``, whose text is a
-``json.JSONDecodeError``'s: ``Expecting ',' delimiter: line 1 column 40 (char 39)``).
+``json.JSONDecodeError``'s: ``Expecting ',' delimiter: line 1 column 40 (char 39)``). Where ``json.load`` fails
+with another exception the reader gives a ``StreamJSONError`` too, at the start of the value: nesting deeper than
+Python's decoder recurses (``json.load``: ``RecursionError``) and, unless a ``parse_int`` handles it, an integer
+with more digits than Python converts (``sys.get_int_max_str_digits``; ``json.load``: ``ValueError``).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Iterator
 from json.decoder import WHITESPACE
 from typing import Any, TextIO
@@ -38,12 +42,13 @@ class ObjectArrayReader:
     the last item it reads on to the end of the document (the rest must be valid JSON, as for ``json.load``);
     a caller that stops iterating early reads nothing further. ``found`` is then 'array' if the key held an
     array, 'other' if it held something else, None if the document has no such key or is not an object.
-    ``on_read(chars)`` is called after every chunk read (a progress bar's update)."""
+    ``on_read(chars)`` is called after every chunk read (a progress bar's update). ``parse_int`` decodes each
+    integer literal's text, as ``json.JSONDecoder``'s does (default ``int``)."""
 
     def __init__(self, stream: TextIO, key: str, *, chunk_chars: int = CHUNK_CHARS,
-                 on_read: Callable[[int], None] | None = None) -> None:
+                 on_read: Callable[[int], None] | None = None, parse_int: Callable[[str], Any] | None = None) -> None:
         self._stream, self._key, self._chunk, self._on_read = stream, key, chunk_chars, on_read
-        self._decoder = json.JSONDecoder()
+        self._decoder = json.JSONDecoder(parse_int=parse_int)
         self._buf = ""
         self._pos = 0  # next unread index of _buf
         self._offset = 0  # absolute char offset of _buf[0]
@@ -106,6 +111,11 @@ class ObjectArrayReader:
                 if maybe_cut and self._fill():
                     continue
                 raise self._error(err.msg, err.pos) from None
+            except RecursionError:  # the C scanner's depth guard: the value nests deeper, wherever the chunk ends
+                raise self._error(f"Nesting too deep (Python's JSON decoder stops at about {sys.getrecursionlimit()} "
+                                  "levels of arrays and objects)", self._pos) from None
+            except ValueError as err:  # int() refused a literal: more digits than sys.get_int_max_str_digits()
+                raise self._error(str(err).split(";")[0], self._pos) from None
             # A number near the buffer's end may go on in the next chunk ("1.0|E+2" decodes as 1.0).
             if end <= len(self._buf) - _TRUNCATION_MARGIN or not self._fill():
                 self._pos = end
