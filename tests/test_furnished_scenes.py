@@ -37,11 +37,8 @@ def _exact_obstacles(mesh, grid):
     """The unsimplified band outline of ``mesh`` (the reference the clearance is measured against)."""
     tris = mesh.triangles
     normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    solid = np.nonzero(np.linalg.norm(normal, axis=1) > 0)[0]
     lo, hi = grid.floor_y + CPU.navgrid.max_climb_m, grid.floor_y + CPU.agent.height_m
-    poly, count, src = outline.clip_to_band(tris[solid], lo, hi)
-    geoms, faces = outline.footprints(poly, count, normal[solid[src]])
-    return outline.obstacle_outline(geoms, 0.0, CPU.navgrid.clearance_m, faces)
+    return outline.band_outline(tris, normal, lo, hi, 0.0, CPU.navgrid.clearance_m)[2]
 
 
 def test_the_pack_is_real_furniture(pack):

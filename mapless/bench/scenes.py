@@ -283,11 +283,8 @@ def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_s
     # a scan's floor has cracks and pinholes the 5 cm floor raster does not see: closed at half a cell
     half = cfg.cell_m / 2
     floor = shapely.buffer(shapely.buffer(floor, half, join_style="mitre"), -half, join_style="mitre")
-    solid = np.nonzero(norm > 0)[0]
-    poly, count, source = outline.clip_to_band(tris[solid], floor_y + cfg.max_climb_m,
-                                               floor_y + config.agent.height_m)
-    geoms, faces = outline.footprints(poly, count, normal[solid[source]])
-    obstacles = outline.obstacle_outline(geoms, 0.0, cfg.clearance_m, faces)
+    _, _, obstacles = outline.band_outline(tris, normal, floor_y + cfg.max_climb_m, floor_y + config.agent.height_m,
+                                           0.0, cfg.clearance_m)
     inner = shapely.buffer(floor, -cfg.clearance_m, quad_segs=quad_segs)  # the clearance from bare floor edges too
     return shapely.difference(inner, shapely.buffer(obstacles, cfg.clearance_m, quad_segs=quad_segs))
 

@@ -543,9 +543,8 @@ def _build_navgrid(tris: np.ndarray, normal: np.ndarray, agent: AgentConfig, cfg
         raise NavGridError(f"{source}: floor spans {fmax - fmin} m, too large for a {h} m grid")
 
     floor = rasterize_triangles(floor_tris[:, :, [0, 2]], origin, h, shape, margin=0.0)
-    solid = np.nonzero(area > 0)[0]
     lo, hi = floor_y + climb, floor_y + agent.height_m
-    poly, count, origin_tri = outline.clip_to_band(tris[solid], lo, hi)
+    poly, count, shape_ = outline.band_outline(tris, normal, lo, hi, cfg.outline_tolerance_m, cfg.clearance_m)
     if len(poly) == 0:
         raise NavGridError(
             f"{source}: nothing stands in the body's height band ({lo:.2f} to {hi:.2f} m, floor at {floor_y:.2f} m):"
@@ -553,8 +552,6 @@ def _build_navgrid(tris: np.ndarray, normal: np.ndarray, agent: AgentConfig, cfg
             " CAD or Blender export) load it with --z-up, or pick another level with --floor-y")
     fan = poly[:, [0, 1, 2, 0, 2, 3, 0, 3, 4]].reshape(-1, 3, 3)[:, :, [0, 2]]  # rows pad with their last vertex
     obstacles = rasterize_triangles(fan, origin, h, shape, margin=0.5 * h)
-    footprints, faces = outline.footprints(poly, count, normal[solid[origin_tri]])
-    shape_ = outline.obstacle_outline(footprints, cfg.outline_tolerance_m, cfg.clearance_m, faces)
     walls, ring = outline.outline_segments(shape_)
     edges = _floor_edge_segments(floor, origin, h, walls)
     segments = np.concatenate([walls, edges])

@@ -141,6 +141,16 @@ def obstacle_outline(geoms: np.ndarray, tolerance_m: float, clearance_m: float, 
     return out
 
 
+def band_outline(tris: np.ndarray, normals: np.ndarray, lo: float, hi: float, tolerance_m: float,
+                 clearance_m: float) -> tuple[np.ndarray, np.ndarray, object]:
+    """The whole construction for triangles (N, 3, 3) with face ``normals`` (N, 3): ``clip_to_band``, their
+    ``footprints``, ``obstacle_outline``. Returns (clipped polygons (M, 5, 3), their vertex counts (M,), outline)."""
+    solid = np.nonzero(np.linalg.norm(normals, axis=1) > 0)[0]
+    poly, count, source = clip_to_band(tris[solid], lo, hi)
+    geoms, faces = footprints(poly, count, normals[solid[source]])
+    return poly, count, obstacle_outline(geoms, tolerance_m, clearance_m, faces)
+
+
 def outline_segments(outline) -> tuple[np.ndarray, np.ndarray]:
     """The edges of every ring of ``obstacle_outline``'s polygons, oriented with the obstacle on their left
     (exteriors counter-clockwise, holes clockwise): ((K, 4) float64 ax, az, bx, bz; (K,) int64 ring index, each
