@@ -4,8 +4,9 @@ Procedural houses are boxes; real scans and modelled houses are not. The test an
 built from real catalog furniture (``FurniturePack``: Sweet Home 3D's CC0 models, ``scripts/furniture_pack.py``)
 placed in a procedural house's rooms (``furnished_house``), and a *scan-like* version of such a house
 (``scan_like``): large faces subdivided to a scan's density, a few millimetres of vertex noise, small holes,
-duplicate and degenerate faces. ``bench_mesh`` times one mesh's preparation cold (no cache) in a fresh process:
-load, navigation grid (band outline, clearance classes) and corner graph, with the process's peak RSS.
+duplicate and degenerate faces. ``bench_mesh`` times one mesh's preparation cold (an empty cache) in a fresh
+process: load, navigation grid (band outline, clearance classes) and corner graph, with the process's peak RSS,
+then its reload from that cache in another; ``reference_geodesics`` checks the geodesics independently.
 """
 
 from __future__ import annotations
@@ -265,9 +266,8 @@ class SceneBenchError(MaplessError):
 def reference_free_space(mesh: SceneMesh, config: Config, floor_y: float, quad_segs: int = 16):
     """An independent construction of the navigable area, for checking ``navgrid``'s geodesics: the mesh's floor
     (the union of its walkable triangles' footprints near ``floor_y``, gaps under half a cell closed) shrunk by
-    the clearance, minus the
-    *unsimplified* band outline grown by it, with shapely's buffer (arcs as inscribed polygons of ``quad_segs``
-    segments per quarter turn). A shapely (Multi)Polygon."""
+    the clearance, minus the *unsimplified* band outline grown by it, with shapely's buffer (arcs as inscribed
+    polygons of ``quad_segs`` segments per quarter turn). A shapely (Multi)Polygon."""
     import shapely
 
     from mapless.scenes import outline

@@ -11,10 +11,11 @@ describing the checkpoints (the attributes the report's tables group by) and ``o
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -39,10 +40,6 @@ REQUIRED_KEYS = ("agent", "aggregate", "episodes")
 
 SUMMARY_METRICS = ("success", "spl", "soft_spl", "distance_to_goal")
 """The metrics of the one-line summary."""
-
-
-def _without_jobs(items: list[tuple[str, Any]]) -> dict[str, Any]:
-    return {k: v for k, v in items if k != "figure_jobs"}
 
 
 @dataclass
@@ -70,7 +67,9 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object; blocks an agent does not have (None) are left out."""
-        return {k: v for k, v in asdict(self, dict_factory=_without_jobs).items() if v is not None}
+        # not asdict: it would deep-copy the pending figures' writers (navigation grids and trajectories) too
+        return {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self)
+                if f.name != "figure_jobs" and getattr(self, f.name) is not None}
 
     def write_figures(self) -> list[str]:
         """Write the pending figures, each on its own: a failure is reported as '<path>: <why>' in the returned

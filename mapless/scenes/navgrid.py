@@ -464,7 +464,8 @@ def build_navgrid(
     if len(tris) == 0:
         raise NavGridError(f"{source}: mesh has no triangles")
     normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    floor_y = _floor_level(tris, normal, cfg, floor_y, source)
+    walkable = _walkable(tris, normal, cfg)
+    floor_y = _floor_level(walkable, normal, cfg, floor_y, source)
     cache = scene_cache_mod.resolve_scene_cache(scene_cache)
     path = None
     if cache is not None:
@@ -482,7 +483,7 @@ def build_navgrid(
     big = len(mesh.faces) >= PROGRESS_TRIANGLES
     if big:
         print(f"mapless: preparing {source} ({len(mesh.faces):,} triangles): band outline ...", file=sys.stderr)
-    grid = _build_navgrid(tris, normal, agent, cfg, floor_y, source)
+    grid = _build_navgrid(tris, normal, walkable, agent, cfg, floor_y, source)
     grid.scene_cache = cache
     if big:
         print(f"mapless: {source}: outline of {grid.outline_vertices:,} vertices, navigation grid in "
@@ -500,37 +501,37 @@ _CACHED_FIELDS = ("origin", "cell_m", "floor_y", "floor", "obstacles", "segments
                   "outline_vertices", "band_triangles", "segment_ring")
 
 
-def _floor_level(tris: np.ndarray, normal: np.ndarray, cfg: NavGridConfig, floor_y: float | None,
-                 source: str) -> float:
+def _walkable(tris: np.ndarray, normal: np.ndarray, cfg: NavGridConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(is_floor (F,) bool: flatter than ``max_slope_deg`` with area, mean heights (F,), areas (F,)) of triangles."""
+    norm = np.linalg.norm(normal, axis=1)
+    ny = np.abs(normal[:, 1]) / np.maximum(norm, 1e-12)
+    return (ny >= math.cos(math.radians(cfg.max_slope_deg))) & (norm > 0), tris[:, :, 1].mean(axis=1), 0.5 * norm
+
+
+def _floor_level(walkable: tuple[np.ndarray, np.ndarray, np.ndarray], normal: np.ndarray, cfg: NavGridConfig,
+                 floor_y: float | None, source: str) -> float:
     """The height of the floor level to slice: the walkable level with the largest area, among all (``floor_y``
     None) or among the walkable triangles within ``max_climb_m`` of ``floor_y`` (an episode's start height picks
     the level; the level's height is the mesh's own, so a start 3 mm above the floor slices the same grid)."""
-    norm = np.linalg.norm(normal, axis=1)
-    ny = np.abs(normal[:, 1]) / np.maximum(norm, 1e-12)
-    is_floor = (ny >= math.cos(math.radians(cfg.max_slope_deg))) & (norm > 0)
+    is_floor, ymean, area = walkable
     if not is_floor.any():
         raise NavGridError(f"{source}: mesh has no walkable floor (no triangle flatter than {cfg.max_slope_deg} deg;"
                            " if the file is z-up, load it with --z-up)")
-    ymean = tris[:, :, 1].mean(axis=1)
     if floor_y is not None:
-        is_floor &= np.abs(ymean - floor_y) <= cfg.max_climb_m
+        is_floor = is_floor & (np.abs(ymean - floor_y) <= cfg.max_climb_m)
         if not is_floor.any():
             raise NavGridError(f"{source}: no walkable floor within {cfg.max_climb_m} m of height {floor_y:.2f}")
     # Levels are weighed by their upward-facing area (a ceiling faces down; a scan's as large as its floor), the
     # faces of either side where none faces up (a mesh with flipped winding).
     up = is_floor & (normal[:, 1] > 0)
     pick = up if up.any() else is_floor
-    return _dominant_floor_height(ymean[pick], 0.5 * norm[pick])
+    return _dominant_floor_height(ymean[pick], area[pick])
 
 
-def _build_navgrid(tris: np.ndarray, normal: np.ndarray, agent: AgentConfig, cfg: NavGridConfig, floor_y: float,
-                   source: str) -> NavGrid:
-    """``build_navgrid`` without the cache, for the floor level at height ``floor_y``."""
-    norm = np.linalg.norm(normal, axis=1)
-    area = 0.5 * norm
-    ny = np.abs(normal[:, 1]) / np.maximum(norm, 1e-12)
-    is_floor = (ny >= math.cos(math.radians(cfg.max_slope_deg))) & (area > 0)
-    ymean = tris[:, :, 1].mean(axis=1)
+def _build_navgrid(tris: np.ndarray, normal: np.ndarray, walkable: tuple[np.ndarray, np.ndarray, np.ndarray],
+                   agent: AgentConfig, cfg: NavGridConfig, floor_y: float, source: str) -> NavGrid:
+    """``build_navgrid`` without the cache, for the floor level at height ``floor_y`` (``_walkable``'s triangles)."""
+    is_floor, ymean, _ = walkable
     climb = cfg.max_climb_m
     floor_tris = tris[is_floor & (np.abs(ymean - floor_y) <= climb)]
 

@@ -74,8 +74,9 @@ def content_key(kind: str, *arrays: np.ndarray, values: object = ()) -> str:
     return h.hexdigest()
 
 
-def navgrid_key(vertices: np.ndarray, faces: np.ndarray, floor_y: float | None, height_m: float, navgrid_cfg) -> str:
-    """The key of a mesh's navigation grid: the mesh, the floor level asked for, the agent's height, the config."""
+def navgrid_key(vertices: np.ndarray, faces: np.ndarray, floor_y: float, height_m: float, navgrid_cfg) -> str:
+    """The key of a mesh's navigation grid: the mesh, the height of its floor level (as the mesh gives it, not as a
+    start position asks for it), the agent's height, the config."""
     return content_key("navgrid", vertices, faces,
                        values={"floor_y": floor_y, "height_m": height_m, "navgrid": asdict(navgrid_cfg)})
 
