@@ -16,8 +16,10 @@ One loop serves the three stages (``STAGES``); each update reads top to bottom:
 4. **log** (JSON lines ``log.jsonl`` + TensorBoard ``tb/`` + tqdm): losses, finished episodes' success / SPL,
    env steps per second.
 5. **checkpoint** ``last.pt`` every ``checkpoint_every`` updates and at the stage end (atomic; weights, Adam,
-   config, stage, update, env steps, RNG states). Re-running the same command resumes from it; a stage that
-   reached its step budget returns at once. ``init`` starts a stage from another stage's weights.
+   config, stage, update, env steps, RNG states, and the collection: every env's state, the tracked goals, the
+   recurrent state, the imitation buffer). Re-running the same command resumes from it bit for bit: after SIGTERM
+   or SIGKILL the resumed run's weights equal the uninterrupted run's, and its log holds each update once. A stage
+   that reached its step budget returns at once. ``init`` starts a stage from another stage's weights.
 
 DD-PPO (Wijmans et al. 2020): under ``torchrun`` every rank steps its own environments (seeds offset by rank) and
 gradients are averaged by ``DistributedDataParallel``; a rank that finishes its rollout counts itself in the
@@ -27,6 +29,8 @@ least a quarter of ``rollout_steps``): stragglers do not hold up the update. Onl
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 import sys
 import time
@@ -76,6 +80,10 @@ from mapless.task.vector_env import VectorPointNavEnv
 
 STAGES = ("bc", "dagger", "ppo")
 """Training stages, in order: behaviour cloning, DAgger, PPO."""
+
+COLLECTION_FORMAT = "mapless.policy.collection/1"
+"""The ``format`` of a checkpoint's ``collection`` entry: every rank's env, collector, imitation-buffer and
+recent-episode state, from which a resume continues bit for bit."""
 
 RESUMABLE_FIELDS = ("bc_steps", "dagger_steps", "ppo_steps", "checkpoint_every", "log_every", "train_episodes",
                     "linear_lr_decay", "torch_threads", "update_threads")
@@ -170,6 +178,27 @@ class Collector:
             noise *= np.asarray(self.config.policy_train.goal_noise_sd)
             egomotion = np.asarray(egomotion, dtype=np.float64) + np.array([noise[0], 0.0, noise[1], noise[2]])
         self.goals.move(index, egomotion)
+
+    def get_state(self) -> dict[str, Any]:
+        """What crosses updates, for a checkpoint: every env's state and the collector's own (tracked goals, noisy
+        flags, previous actions, masks, recurrent state). The current frames and expert labels are not kept:
+        ``set_state`` renders them again, identically."""
+        return {"envs": self.envs.get_state(), "goal_xz": torch.from_numpy(self.goals.goal_xz.copy()),
+                "noisy": torch.from_numpy(self.noisy.copy()), "prev_action": self.prev_action.clone(),
+                "masks": self.masks.clone(), "state": self.state.detach().cpu().clone()}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue from ``get_state``'s dict (in place of ``reset``): the next ``collect`` is the one the saving run
+        would have made."""
+        obs, infos = self.envs.set_state(state["envs"])
+        self.goals = GoalTracker(self.num_envs)
+        self.goals.goal_xz[...] = state["goal_xz"].numpy()
+        self.noisy = state["noisy"].numpy().copy()
+        self.prev_action = state["prev_action"].clone()
+        self.masks = state["masks"].clone()
+        self.state = state["state"].to(self.device)
+        self.expert = self._expert(infos)
+        self.visual = self._visual(obs)
 
     @staticmethod
     def _expert(infos: list[dict[str, Any]]) -> torch.Tensor:
@@ -340,15 +369,28 @@ class _PolicyRun:
     last_path: Path
     update: int = 0
     env_steps: int = 0
+    saved_collection: dict[str, Any] | None = None
+    """The resumed checkpoint's ``collection`` entry (None when starting, or for checkpoints written before it)."""
+    env_offset: int = 0
+    """The episode rotation the envs were built with (``shard_episodes``), kept in the checkpoint."""
 
-    def save(self) -> None:
-        """Checkpoint this moment to ``last_path`` (rank 0 writes; every rank takes part in the RNG gather)."""
+    def save(self, collection: dict[str, Any] | None = None) -> None:
+        """Checkpoint this moment to ``last_path`` (rank 0 writes; every rank takes part in the gathers).
+        ``collection``: this rank's ``_collection_state``, saved so that a resume continues bit for bit."""
         world = self.info.world_size
         ckpt = {"format": CHECKPOINT_FORMAT, "model": self.model.state_dict(),
                 "optimizer": self.optimizer.state_dict(), "config": self.config.to_dict(), "stage": self.stage,
                 "update": self.update, "env_steps": self.env_steps,
                 "rng": all_rng_states(world, {"sampling": self.generator}), "world_size": world,
                 "seed": self.config.policy_train.seed}
+        if collection is not None:
+            ranks: list[Any] = [collection]
+            if world > 1:
+                ranks = [None] * world
+                dist.all_gather_object(ranks, collection)
+            ckpt["collection"] = {"format": COLLECTION_FORMAT, "env_offset": self.env_offset,
+                                  "num_envs": self.config.policy_train.num_envs, "world_size": world,
+                                  "episodes_sha256": collection["episodes_sha256"], "ranks": ranks}
         bad = nonfinite_weights(ckpt["model"])
         if bad:  # identical on every rank (DDP averages the gradients), so every rank stops here
             raise DivergedError(f"policy train: {len(bad)} weight tensors became NaN or infinite by update "
@@ -394,8 +436,9 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     ddp_model = DistributedDataParallel(model) if info.world_size > 1 else model
     run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main,
                      purge_key="update")
+    saved = state.get("collection") if state is not None else None
     return _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
-                      env_steps), state is not None
+                      env_steps, saved_collection=saved if isinstance(saved, dict) else None), state is not None
 
 
 def _use_threads(threads: int) -> None:
@@ -438,12 +481,62 @@ def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns:
     return stats
 
 
+def episodes_digest(episodes: list[Episode]) -> str:
+    """SHA-256 of the training episodes' (scene, id) sequence: a saved collection resumes only on the same list."""
+    digest = hashlib.sha256()
+    for e in episodes:
+        digest.update(f"{e.scene_id}\0{e.episode_id}\n".encode())
+    return digest.hexdigest()
+
+
+def _resumable_collection(run: _PolicyRun, digest: str) -> tuple[dict[str, Any] | None, str | None]:
+    """This rank's saved collection state when the checkpoint has one for this run's envs, else (None, why)."""
+    saved, tc = run.saved_collection, run.config.policy_train
+    if saved is None:
+        return None, "the checkpoint holds no environment state (written by an older version)"
+    if saved.get("format") != COLLECTION_FORMAT:
+        return None, f"its environment state is of format {saved.get('format')!r}"
+    if saved["world_size"] != run.info.world_size or saved["num_envs"] != tc.num_envs:
+        return None, (f"it was written by {saved['world_size']} rank(s) x {saved['num_envs']} envs, this run has "
+                      f"{run.info.world_size} x {tc.num_envs}")
+    if saved["episodes_sha256"] != digest:
+        return None, "its training episodes differ from this run's"
+    return saved["ranks"][run.info.rank], None
+
+
+def _collection_state(collector: Collector, buffer: deque[tuple[Rollout, torch.Tensor]],
+                      recent: deque[dict[str, Any]], digest: str) -> dict[str, Any]:
+    """What a checkpoint keeps of this rank's collection: envs and collector, the imitation buffer, the recent
+    episodes of the logged statistics."""
+    return {"collector": collector.get_state(), "episodes_sha256": digest,
+            "buffer": [({f.name: getattr(r, f.name) for f in dataclasses.fields(r)}, ret) for r, ret in buffer],
+            "recent": list(recent)}
+
+
+def _restore_collection(saved: dict[str, Any], collector: Collector, buffer: deque[tuple[Rollout, torch.Tensor]],
+                        recent: deque[dict[str, Any]]) -> None:
+    collector.set_state(saved["collector"])
+    buffer.extend((Rollout(**fields), ret) for fields, ret in saved["buffer"])
+    recent.extend(saved["recent"])
+
+
+def _episode_record(info: dict[str, Any]) -> dict[str, Any]:
+    """The measures of a finished episode the logged statistics use (plain numbers, checkpointed)."""
+    return {"success": float(info["success"]), "spl": float(info["spl"]), "collisions": int(info["collisions"]),
+            "noisy_goal": bool(info["noisy_goal"])}
+
+
 def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path | None,
-               scene_cache: str | Path | bool | None) -> VectorPointNavEnv:
-    """This rank's vector env: ``num_envs`` contiguous shards of the episodes, rotated past those already seen."""
+               scene_cache: str | Path | bool | None, saved: dict[str, Any] | None) -> VectorPointNavEnv:
+    """This rank's vector env: ``num_envs`` contiguous shards of the episodes, rotated past those already seen (or,
+    resuming a ``saved`` collection, rotated as the saving run's were, so the saved env states apply)."""
     tc, rank = run.config.policy_train, run.info.rank
     total_envs = tc.num_envs * run.info.world_size
-    offset = run.update * tc.rollout_steps // 50  # ~ episodes already run per env (episodes average ~50-100 steps)
+    if saved is not None:
+        run.env_offset = int(run.saved_collection["env_offset"])
+    else:  # ~ episodes already run per env (episodes average ~50-100 steps)
+        run.env_offset = run.update * tc.rollout_steps // 50
+    offset = run.env_offset
     shards = [shard_episodes(episodes, total_envs, rank * tc.num_envs + i, offset) for i in range(tc.num_envs)]
     return VectorPointNavEnv(run.config, shards, envs_per_worker=tc.envs_per_worker, seed=tc.seed + 1000 * rank,
                              expert=tc.expert if run.stage != "ppo" else None, scenes_dir=scenes_dir,
@@ -488,12 +581,19 @@ def train_policy(
                           config=config.to_dict())
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
-        envs = _make_envs(run, episodes, scenes_dir, scene_cache)
+        digest = episodes_digest(episodes)
+        saved, why_not = _resumable_collection(run, digest) if resumed else (None, None)
+        envs = _make_envs(run, episodes, scenes_dir, scene_cache, saved)
         collector = Collector(envs, run.model, config, info.device, run.generator)
-        collector.reset(seed=tc.seed + 1000 * info.rank + 7919 * run.update)
-        store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None
         buffer: deque[tuple[Rollout, torch.Tensor]] = deque(maxlen=tc.il_buffer_rollouts)
         recent: deque[dict[str, Any]] = deque(maxlen=100)
+        if saved is not None:  # bit for bit: the envs, goals and recurrent state where the checkpoint left them
+            _restore_collection(saved, collector, buffer, recent)
+        else:
+            if resumed:  # the old behaviour: fresh episodes, past the ones already seen
+                run.run_log.event("inexact_resume", update=run.update, reason=why_not)
+            collector.reset(seed=tc.seed + 1000 * info.rank + 7919 * run.update)
+        store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None
         bar = tqdm(total=budget, initial=min(run.env_steps, budget), unit="step", file=sys.stderr,
                    disable=not (progress and info.is_main), desc=f"policy {stage}", dynamic_ncols=True)
         last: dict[str, float] = {}
@@ -516,7 +616,7 @@ def train_policy(
             t_collect, cpu_collect = time.perf_counter() - t0, time.process_time() - cpu0
             advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_value,
                                               tc.gamma, tc.gae_lambda)
-            recent.extend(finished)
+            recent.extend(_episode_record(f) for f in finished)
             _use_threads(tc.update_threads or tc.torch_threads)
             stats = _learn(run, rollout, advantages, returns, buffer)
             steps_all = int(mean_over_ranks(torch.tensor(float(rollout.steps * tc.num_envs)), info.world_size)
@@ -536,7 +636,7 @@ def train_policy(
             signalled = stop.requested(info.world_size, info.device)
             if (run.update % tc.checkpoint_every == 0 or run.env_steps >= budget or run.update == max_updates
                     or signalled):
-                run.save()
+                run.save(_collection_state(collector, buffer, recent, digest))
         bar.close()
         summary = _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, list(recent), last,
                            stop.signal_name)

@@ -36,6 +36,9 @@ which is much faster.
 ``observation()`` then renders the current state. Each state (after a reset or a step) draws its frame noise seed
 when it is entered, rendered or not, so ``observation()`` returns exactly what ``observe=True`` would have, and the
 frames of later states do not depend on which states were rendered.
+
+**Saved state**: ``get_state()`` is the env's whole state between steps as plain Python, and ``set_state`` of it on
+an env of the same episodes continues bit for bit (training checkpoints resume exactly).
 """
 
 from __future__ import annotations
@@ -219,6 +222,53 @@ class PointNavEnv(gym.Env):
         info = self._info(ego, collided, d, succ, spl)
         self._frame_seed = int(self._frame_rng.integers(0, 2**32))
         return (self.observation() if observe else None), float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    STATE_FORMAT = "mapless.env.state/1"
+    """The ``format`` entry of ``get_state``'s dict."""
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything the next steps depend on, as plain Python (lists, floats, ints: a weights-only checkpoint
+        takes it): the episode cursor, the true pose, both noise generators, the current state's frame seed and the
+        episode's measures. ``set_state`` of it on an env of the same episodes continues bit for bit: the same
+        actions give the same observations, rewards and infos as this env would."""
+        if self._frame_seed is None:
+            raise RuntimeError("get_state() called before reset()")
+        return {
+            "format": self.STATE_FORMAT, "episodes": len(self.episodes), "cursor": int(self._cursor),
+            "episode_id": self.episode.episode_id, "pose": [float(v) for v in self.pose],
+            "np_random": self.np_random.bit_generator.state, "frame_rng": self._frame_rng.bit_generator.state,
+            "frame_seed": self._frame_seed, "pointgoal": [float(v) for v in self._pointgoal],
+            "d0": float(self._d0), "prev_distance": float(self._prev_distance), "steps": int(self._steps),
+            "path_length": float(self._path_length), "collisions": int(self._collisions),
+            "stop_called": bool(self._stop_called), "done": bool(self._done), "collided": bool(self.collided),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue from ``get_state``'s dict (taken on an env of the same episode list): loads the episode's scene,
+        then restores the pose, generators and measures. ValueError when the state is of another episode list."""
+        if not isinstance(state, dict) or state.get("format") != self.STATE_FORMAT:
+            raise ValueError(f"{self.source}: not an environment state (format {state.get('format')!r})"
+                             if isinstance(state, dict) else f"{self.source}: not an environment state")
+        cursor = int(state["cursor"])
+        if state["episodes"] != len(self.episodes) or not 0 <= cursor < len(self.episodes) \
+                or self.episodes[cursor].episode_id != state["episode_id"]:
+            raise ValueError(f"{self.source}: the saved environment state is of another episode list "
+                             f"(episode {state['episode_id']!r} at {cursor} of {state['episodes']})")
+        self._cursor = cursor
+        self._load_episode(cursor)
+        self.pose = np.array(state["pose"], dtype=np.float64)
+        self.np_random = np.random.Generator(np.random.PCG64())
+        self.np_random.bit_generator.state = state["np_random"]
+        self._frame_rng = np.random.Generator(np.random.PCG64())
+        self._frame_rng.bit_generator.state = state["frame_rng"]
+        self._frame_seed = int(state["frame_seed"])
+        self._pointgoal = np.array(state["pointgoal"], dtype=np.float32)
+        self._d0, self._prev_distance = float(state["d0"]), float(state["prev_distance"])
+        self._steps, self._path_length = int(state["steps"]), float(state["path_length"])
+        self._collisions = int(state["collisions"])
+        self._stop_called, self._done = bool(state["stop_called"]), bool(state["done"])
+        self.collided = bool(state["collided"])
 
     def observation(self) -> dict[str, np.ndarray]:
         """The observation of the current state (after the last reset or step), rendered now with that state's

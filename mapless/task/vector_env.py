@@ -33,6 +33,10 @@ Ctrl-Z or SIGSTOP, does not count) raises ``RuntimeError`` in the parent naming 
 closed. ``close()`` (also run on garbage collection and at interpreter exit) stops the workers and unlinks the
 shared memory.
 
+**Checkpoints**: ``get_state()`` returns every env's state (episode cursor, true pose, noise generators, measures:
+``PointNavEnv.get_state``) and ``set_state(states)`` on a vector env of the same episode shards continues them bit
+for bit, so a training run resumed from a checkpoint steps exactly as the uninterrupted run would have.
+
 **Expert labels**: with ``expert='planner'`` or ``'follower'`` each worker runs that oracle beside each env on the
 ground-truth state and puts its action for the returned observation in ``infos[i]["expert_action"]`` (after an
 autoreset: for the new episode's first observation), for behaviour cloning and DAgger.
@@ -191,6 +195,23 @@ class VectorPointNavEnv:
         infos = [r[3] for r in results]
         return self._observations(), rewards, terminated, truncated, infos
 
+    def get_state(self) -> list[dict[str, Any]]:
+        """Every env's ``PointNavEnv.get_state`` in env order (for a checkpoint; after a reset)."""
+        if self._needs_reset:
+            raise RuntimeError("get_state() called before reset()")
+        return self._gather([("get_state", None) for _ in self._groups])
+
+    def set_state(self, states: list[dict[str, Any]]) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+        """Continue from ``get_state``'s list (envs of the same episode shards): every env takes its state and
+        renders its current observation; returns the observations (N, ...) and infos holding the experts' actions
+        (``expert_action``, with an expert), as a step would. The next ``step`` continues bit for bit."""
+        if len(states) != self.num_envs:
+            raise ValueError(f"{len(states)} saved environment states for {self.num_envs} environments")
+        infos = self._gather([("set_state", [states[i] for i in group]) for group in self._groups])
+        self._needs_reset = False
+        self._seeded = True
+        return self._observations(), infos
+
     def cpu_seconds(self) -> tuple[float, float]:
         """CPU seconds the workers have used so far, summed over workers: (busy, total). ``busy`` counts only the
         time spent serving commands (stepping, rendering, the experts), ``total`` adds the polling between commands
@@ -340,6 +361,18 @@ class _Hosted:
             results.append((reward, terminated, truncated, info))
         return results
 
+    def get_state(self, _: None) -> list[dict[str, Any]]:
+        return [env.get_state() for env in self.envs]
+
+    def set_state(self, states: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        infos = []
+        for env, row, state, oracle in zip(self.envs, self.rows, states, self.experts):
+            env.set_state(state)
+            info: dict[str, Any] = {}
+            self._observe(row, env.observation(), info, oracle)
+            infos.append(info)
+        return infos
+
     def close(self) -> None:
         self.rows.clear()
         self.buffers.clear()  # drop the views first: a SharedMemory with exported buffers cannot close
@@ -382,8 +415,8 @@ def _worker(
     conn: Connection,
 ) -> None:
     """Worker loop: build the envs (global indices ``env_indices``), report their spaces, attach the shared
-    buffers, then serve attach / reset / step (one item per hosted env) and cpu (its own CPU seconds, busy and total)
-    until 'close' or the parent hangs up.
+    buffers, then serve attach / reset / step / get_state / set_state (one item per hosted env) and cpu (its own
+    CPU seconds, busy and total) until 'close' or the parent hangs up.
     Every exception is sent back as ("error", (message, traceback))."""
     # Ctrl-C and SIGTERM to the process group are the parent's to handle (a trainer finishes its update, checkpoints
     # and closes us); a parent that dies instead hangs up, and the loop below returns.
@@ -408,7 +441,8 @@ def _worker(
             try:
                 if hosted is None:
                     raise RuntimeError("the environment failed to build")
-                handlers = {"attach": hosted.attach, "reset": hosted.reset, "step": hosted.step}
+                handlers = {"attach": hosted.attach, "reset": hosted.reset, "step": hosted.step,
+                            "get_state": hosted.get_state, "set_state": hosted.set_state}
                 if command not in handlers:
                     raise RuntimeError(f"unknown command {command!r}")
                 conn.send(("ok", handlers[command](data)))
