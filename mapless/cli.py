@@ -23,6 +23,7 @@ from typing import Any
 from mapless import __version__
 from mapless.config import PRESETS, SPLITS, Config, get_preset
 from mapless.errors import MaplessError
+from mapless.names import AUX_TASKS, TEACHERS, check_aux_tasks
 
 FAMILIES = ("apartment", "office")
 """Procedural house families (``mapless.scenes.procedural.FAMILIES``; repeated here so ``--help`` imports nothing)."""
@@ -116,6 +117,21 @@ def family_list(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(f"unknown house family {', '.join(bad) or text!r}; expected a comma-separated "
                                          f"list of {', '.join(FAMILIES)}")
     return families
+
+
+def aux_task_list(text: str) -> tuple[str, ...]:
+    tasks = tuple(t.strip() for t in text.split(",") if t.strip())
+    try:
+        return check_aux_tasks(tasks) if tasks else ()
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{err} (comma-separated)") from None
+
+
+def non_negative_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative")
+    return value
 
 
 Arg = tuple[tuple[str, ...], dict[str, Any]]
@@ -697,6 +713,24 @@ COMMANDS = [
         config_arg("--goal-noise-fraction", "policy_train.goal_noise_fraction",
                    "share of episodes whose goal is tracked with a noisy egomotion (robustness to odometry error; "
                    "default 0: true egomotion, the paper's policy)", type=unit_float),
+        config_arg("--teacher", "policy_train.teacher",
+                   "ppo: a privileged teacher acting on the true state at the policy's own states, whose action the "
+                   "loss pulls the policy towards (cross-entropy): oracle (shortest-path follower), planner "
+                   "(heuristic planner) or none (default)", choices=TEACHERS),
+        config_arg("--teacher-coef", "policy_train.teacher_coef", "teacher term's weight at the start (default 1)",
+                   type=non_negative_float),
+        config_arg("--teacher-coef-end", "policy_train.teacher_coef_end",
+                   "teacher term's weight after the anneal (default 0)", type=non_negative_float),
+        config_arg("--teacher-anneal-steps", "policy_train.teacher_anneal_steps",
+                   "env steps over which the weight moves linearly from --teacher-coef to --teacher-coef-end "
+                   "(default 0: constant)", type=non_negative_int),
+        config_arg("--aux", "policy_train.aux_tasks",
+                   f"auxiliary losses on the belief, comma-separated: {', '.join(AUX_TASKS)} (default: none)",
+                   type=aux_task_list),
+        config_arg("--aux-coef", "policy_train.aux_coef", "weight of each auxiliary loss (default 0.1)",
+                   type=non_negative_float),
+        config_arg("--blind", "policy_train.blind", "zero the depth input (the blind baseline)",
+                   action="store_const", const=True),
     ], cmd_policy_train),
     Command(("policy", "curves"), "learning curves (Success, SPL, collisions vs env steps) from training logs", [
         arg("logs", nargs="+", help="log.jsonl files of 'mapless policy train', stages in order"),

@@ -4,17 +4,20 @@ The numbers of the Habitat Challenge 2021 PointNav ("PointNav-v2") task are the 
 source in HABITAT_FACTS terms (HC = habitat-challenge, HL = habitat-lab, HS = habitat-sim). Presets differ only in
 sizes (resolution, network widths); variants are made with ``dataclasses.replace``::
 
-    from dataclasses import replace
+    import math
+from dataclasses import replace
     from mapless.config import CPU
     quiet = replace(CPU, actuation=replace(CPU.actuation, multiplier=0.0))
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any
 
 from mapless.errors import MaplessError
+from mapless.names import TEACHERS, check_aux_tasks
 
 SPLITS = ("train", "val", "test")
 """Scene splits of the procedural house families (disjoint seed ranges, see ``HouseConfig``)."""
@@ -582,10 +585,42 @@ class PolicyTrainConfig:
     update_threads: int = 0
     """Intra-op threads of the gradient step (the env workers are idle then); 0 keeps ``torch_threads``. The rollout
     goes back to ``torch_threads``. Thread counts change float summation order, not the maths."""
+    teacher: str = "none"
+    """A privileged teacher inside PPO (kickstarting, Schmitt et al. 2018): 'oracle' (the shortest-path follower) or
+    'planner' (the heuristic planner) acts on the env's true state at the student's own states, and the ppo loss
+    adds ``teacher_coef`` x the cross-entropy of the policy to its action; 'none': plain PPO."""
+    teacher_coef: float = 1.0
+    """Weight of the teacher's cross-entropy at the start of the stage..."""
+    teacher_coef_end: float = 0.0
+    """...annealed linearly to this over ``teacher_anneal_steps`` env steps of the stage, then kept."""
+    teacher_anneal_steps: int = 0
+    """Env steps of the anneal (0: the weight stays ``teacher_coef``)."""
+    aux_tasks: tuple[str, ...] = ()
+    """Auxiliary losses on the belief (``mapless.policy.auxiliary``, Ye et al. 2020): any of 'inverse_dynamics',
+    'temporal_distance', 'cpc_a'; empty: none."""
+    aux_coef: float = 0.1
+    """Weight of each auxiliary loss in the total."""
+    aux_hidden: int = 128
+    """Hidden width of the auxiliary heads' MLPs."""
+    cpc_steps: int = 4
+    """Actions CPC|A predicts ahead."""
+    blind: bool = False
+    """Zero the depth input (the 'blind' row: what the policy does from the goal and its previous actions alone);
+    the network keeps its shape, so a blind and a sighted run differ in nothing else."""
     seed: int = 0
     """Base seed: model init, environment seeds (+ rank) and action sampling."""
 
     def __post_init__(self) -> None:
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"unknown teacher {self.teacher!r}; expected 'none', 'oracle' or 'planner'")
+        if not (math.isfinite(self.teacher_coef) and math.isfinite(self.teacher_coef_end)
+                and self.teacher_coef >= 0 and self.teacher_coef_end >= 0) or self.teacher_anneal_steps < 0:
+            raise ValueError(f"policy teacher_coef={self.teacher_coef}, teacher_coef_end={self.teacher_coef_end} "
+                             f"must be finite and >= 0, teacher_anneal_steps={self.teacher_anneal_steps} >= 0")
+        check_aux_tasks(self.aux_tasks)
+        if not (math.isfinite(self.aux_coef) and self.aux_coef >= 0) or self.aux_hidden < 1 or self.cpc_steps < 1:
+            raise ValueError(f"policy aux_coef={self.aux_coef} must be finite and >= 0, aux_hidden={self.aux_hidden} "
+                             f"and cpc_steps={self.cpc_steps} >= 1")
         if not 0.0 <= self.goal_noise_fraction <= 1.0:
             raise ValueError(f"policy goal_noise_fraction={self.goal_noise_fraction} must be in [0, 1]")
         if len(self.goal_noise_sd) != 3 or min(self.goal_noise_sd) < 0:

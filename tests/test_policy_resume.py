@@ -103,9 +103,16 @@ def test_vector_env_state_continues_bit_for_bit_with_autoreset_and_experts(episo
         assert [i["steps"] for i in i1] == [i["steps"] for i in i2]
 
 
-def _config(stage):
+VARIANTS = {"ppo": "ppo", "dagger": "dagger", "taught": "ppo"}
+"""Runs resumed: plain PPO, DAgger (its imitation buffer), PPO with a teacher and the auxiliary heads."""
+
+
+def _config(variant):
     # 6 updates of 2 envs x 16 steps; noisy goals so the collector's own generator draws are part of the state
     tc = replace(TINY.policy_train, ppo_steps=192, dagger_steps=192, checkpoint_every=2, goal_noise_fraction=0.5)
+    if variant == "taught":
+        tc = replace(tc, teacher="planner", teacher_anneal_steps=128, aux_tasks=("inverse_dynamics",
+                                                                                 "temporal_distance", "cpc_a"))
     return replace(TINY, policy_train=tc)
 
 
@@ -124,17 +131,19 @@ def _same_weights(a, b):
 @pytest.fixture(scope="module")
 def uninterrupted(episodes, tmp_path_factory):
     runs = {}
-    for stage in ("ppo", "dagger"):
-        out = tmp_path_factory.mktemp(f"whole-{stage}")
-        summary = train_policy(_config(stage), stage, episodes, out, progress=False)
+    for variant, stage in VARIANTS.items():
+        out = tmp_path_factory.mktemp(f"whole-{variant}")
+        summary = train_policy(_config(variant), stage, episodes, out, progress=False)
         assert summary["finished"] and summary["update"] == 6
-        runs[stage] = out
+        runs[variant] = out
     return runs
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stage", ["ppo", "dagger"])
-def test_sigterm_then_resume_is_bitwise_the_uninterrupted_run(episodes, uninterrupted, tmp_path, monkeypatch, stage):
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_sigterm_then_resume_is_bitwise_the_uninterrupted_run(episodes, uninterrupted, tmp_path, monkeypatch,
+                                                              variant):
+    stage = VARIANTS[variant]
     original = policy_train.Collector.collect
     calls = []
 
@@ -145,13 +154,16 @@ def test_sigterm_then_resume_is_bitwise_the_uninterrupted_run(episodes, uninterr
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(policy_train.Collector, "collect", collect)
-    first = train_policy(_config(stage), stage, episodes, tmp_path, progress=False)
+    first = train_policy(_config(variant), stage, episodes, tmp_path, progress=False)
     assert first["signal"] == "SIGTERM" and first["update"] == 3
     monkeypatch.setattr(policy_train.Collector, "collect", original)
-    resumed = train_policy(_config(stage), stage, episodes, tmp_path, progress=False)
+    resumed = train_policy(_config(variant), stage, episodes, tmp_path, progress=False)
     assert resumed["finished"] and resumed["update"] == 6
-    _same_weights(tmp_path / "last.pt", uninterrupted[stage] / "last.pt")
-    assert _updates(tmp_path) == _updates(uninterrupted[stage])  # each update once, the same losses and episodes
+    _same_weights(tmp_path / "last.pt", uninterrupted[variant] / "last.pt")
+    if variant == "taught":  # the auxiliary heads resume too
+        ours, theirs = (torch.load(p / "last.pt", weights_only=True)["aux"] for p in (tmp_path, uninterrupted[variant]))
+        assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
+    assert _updates(tmp_path) == _updates(uninterrupted[variant])  # each update once, the same losses and episodes
     events = [json.loads(line)["event"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert "inexact_resume" not in events and events.count("resume") == 1
 

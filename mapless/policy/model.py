@@ -155,14 +155,18 @@ class PolicyNet(nn.Module):
         prev_action: torch.Tensor,
         masks: torch.Tensor,
         state: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return_features: bool = False,
+    ) -> tuple[torch.Tensor, ...]:
         """A (T, N) sequence: visual (T, N, C, h, w) float32, goal (T, N, 2) [rho, phi], prev_action (T, N) long,
         masks (T, N) float32, state (2L, N, hidden) at the sequence start. Returns logits (T, N, 4), values (T, N)
-        and the state after the last step."""
+        and the state after the last step; with ``return_features`` also the LSTM's outputs (T, N, rnn_hidden),
+        the belief, and the visual embeddings (T, N, hidden_size) (the auxiliary losses' inputs)."""
         t_len, n = masks.shape
         x = self.features(visual.flatten(0, 1), goal.flatten(0, 1), prev_action.flatten(), masks.flatten())
         x = x.view(t_len, n, -1)
         out, state = self.run_rnn(x, masks, state)
+        if return_features:
+            return self.actor(out), self.critic(out).squeeze(-1), state, out, x[..., :self.config.hidden_size]
         return self.actor(out), self.critic(out).squeeze(-1), state
 
     def run_rnn(self, x: torch.Tensor, masks: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

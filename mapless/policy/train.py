@@ -63,6 +63,7 @@ from mapless.checkpoint import (
 from mapless.config import Config
 from mapless.distributed import DistInfo, mean_over_ranks, setup_distributed
 from mapless.plain import json_safe
+from mapless.policy.auxiliary import AuxiliaryHeads
 from mapless.policy.goal import GoalTracker
 from mapless.policy.model import (
     CHECKPOINT_FORMAT,
@@ -75,7 +76,9 @@ from mapless.policy.model import (
 )
 from mapless.policy.ppo import compute_gae, explained_variance, ppo_loss
 from mapless.run_control import RunLog, StopRequest
-from mapless.task.episodes import Episode
+from mapless.scenes.catalog import SceneError, load_scene
+from mapless.scenes.procedural import parse_scene_id
+from mapless.task.episodes import Episode, EpisodeError, check_episode
 from mapless.task.vector_env import VectorPointNavEnv
 
 STAGES = ("bc", "dagger", "ppo")
@@ -157,7 +160,8 @@ class Collector:
 
     def _visual(self, obs: dict[str, np.ndarray]) -> torch.Tensor:
         rgb = torch.from_numpy(obs["rgb"]) if self.config.policy.modalities == "rgbd" else None
-        return preprocess(torch.from_numpy(obs["depth"]), self.config.policy, rgb)
+        visual = preprocess(torch.from_numpy(obs["depth"]), self.config.policy, rgb)
+        return torch.zeros_like(visual) if self.config.policy_train.blind else visual
 
     def _goal(self) -> torch.Tensor:
         return torch.from_numpy(self.goals.polar())
@@ -274,36 +278,83 @@ class Preemption:
 # Losses
 
 
-def imitation_loss(model: torch.nn.Module, rollout: Rollout, index: torch.Tensor, returns: torch.Tensor | None,
-                   value_coef: float) -> dict[str, torch.Tensor]:
-    """Cross-entropy of the policy to the expert's actions of envs ``index`` (steps without a label are skipped),
-    plus ``value_coef`` x 0.5 MSE of the critic to ``returns`` (T, N) when given."""
-    logits, values, _ = model(**rollout.envs(index))
-    labels = rollout.expert[:, index]
+def expert_cross_entropy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean cross-entropy of ``logits`` (..., 4) to the expert's ``labels`` (...) over the labelled steps (label
+    >= 0; 0 with gradients when none is), and the argmax's accuracy on them."""
     valid = labels >= 0
-    ce = F.cross_entropy(logits[valid], labels[valid]) if bool(valid.any()) else logits.sum() * 0
-    out = {"imitation": ce, "accuracy": (logits.argmax(-1)[valid] == labels[valid]).float().mean().detach()}
+    if not bool(valid.any()):
+        return logits.sum() * 0, torch.tensor(math.nan)
+    ce = F.cross_entropy(logits[valid], labels[valid])
+    return ce, (logits.argmax(-1)[valid] == labels[valid]).float().mean().detach()
+
+
+def _forward(model: torch.nn.Module, rollout: Rollout, index: torch.Tensor, aux: AuxiliaryHeads | None,
+             generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """The policy on the sequences of envs ``index``: logits, values and (with ``aux``) each auxiliary loss."""
+    if aux is None:
+        logits, values, _ = model(**rollout.envs(index))
+        return logits, values, {}
+    logits, values, _, belief, visual = model(**rollout.envs(index), return_features=True)
+    return logits, values, aux(belief, visual, rollout.actions[:, index], rollout.masks[:, index], generator)
+
+
+def _add_aux(out: dict[str, torch.Tensor], aux_losses: dict[str, torch.Tensor], coef: float) -> None:
+    for name, loss in aux_losses.items():
+        out["total"] = out["total"] + coef * loss
+        out[f"aux_{name}"] = loss
+
+
+def imitation_loss(model: torch.nn.Module, rollout: Rollout, index: torch.Tensor, returns: torch.Tensor | None,
+                   value_coef: float, aux: AuxiliaryHeads | None = None, aux_coef: float = 0.0,
+                   generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    """Cross-entropy of the policy to the expert's actions of envs ``index`` (steps without a label are skipped),
+    plus ``value_coef`` x 0.5 MSE of the critic to ``returns`` (T, N) when given, plus ``aux_coef`` x each
+    auxiliary loss of ``aux``."""
+    logits, values, aux_losses = _forward(model, rollout, index, aux, generator)
+    ce, accuracy = expert_cross_entropy(logits, rollout.expert[:, index])
+    out = {"imitation": ce, "accuracy": accuracy}
     total = ce
     if returns is not None:
         value_loss = 0.5 * (values - returns[:, index]).pow(2).mean()
         total = total + value_coef * value_loss
         out["value"] = value_loss
     out["total"] = total
+    _add_aux(out, aux_losses, aux_coef)
     return out
 
 
+def teacher_weight(tc: Any, env_steps: int) -> float:
+    """The teacher term's weight after ``env_steps`` of the stage: ``teacher_coef``, moving linearly to
+    ``teacher_coef_end`` over ``teacher_anneal_steps`` (0: constant), then kept; 0 without a teacher."""
+    if tc.teacher == "none":
+        return 0.0
+    if tc.teacher_anneal_steps <= 0:
+        return tc.teacher_coef
+    frac = min(1.0, env_steps / tc.teacher_anneal_steps)
+    return tc.teacher_coef + (tc.teacher_coef_end - tc.teacher_coef) * frac
+
+
 def ppo_minibatch_loss(model: torch.nn.Module, rollout: Rollout, index: torch.Tensor, advantages: torch.Tensor,
-                       returns: torch.Tensor, tc: Any) -> dict[str, torch.Tensor]:
-    """Habitat's clipped PPO loss on the sequences of envs ``index``."""
-    logits, values, _ = model(**rollout.envs(index))
+                       returns: torch.Tensor, tc: Any, teacher_coef: float = 0.0, aux: AuxiliaryHeads | None = None,
+                       generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    """Habitat's clipped PPO loss on the sequences of envs ``index``, plus ``teacher_coef`` x the cross-entropy
+    to the teacher's actions (``rollout.expert``, at the student's own states) when > 0, plus ``tc.aux_coef`` x each
+    auxiliary loss of ``aux``."""
+    logits, values, aux_losses = _forward(model, rollout, index, aux, generator)
     log_all = torch.log_softmax(logits, dim=-1)
     actions = rollout.actions[:, index]
     new_log_probs = log_all.gather(-1, actions[..., None]).squeeze(-1)
     entropy = -(log_all.exp() * log_all).sum(-1)
-    return ppo_loss(new_log_probs.flatten(), rollout.log_probs[:, index].flatten(), advantages[:, index].flatten(),
-                    values.flatten(), rollout.values[:, index].flatten(), returns[:, index].flatten(),
-                    entropy.flatten(), clip=tc.clip, value_coef=tc.value_coef, entropy_coef=tc.entropy_coef,
-                    normalize_advantage=tc.normalize_advantage)
+    out = ppo_loss(new_log_probs.flatten(), rollout.log_probs[:, index].flatten(), advantages[:, index].flatten(),
+                   values.flatten(), rollout.values[:, index].flatten(), returns[:, index].flatten(),
+                   entropy.flatten(), clip=tc.clip, value_coef=tc.value_coef, entropy_coef=tc.entropy_coef,
+                   normalize_advantage=tc.normalize_advantage)
+    if teacher_coef > 0:
+        ce, accuracy = expert_cross_entropy(logits, rollout.expert[:, index])
+        out["total"] = out["total"] + teacher_coef * ce
+        out.update(teacher=ce, teacher_accuracy=accuracy)
+    _add_aux(out, aux_losses, tc.aux_coef)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -335,6 +386,14 @@ def shard_episodes(episodes: list[Episode], num_shards: int, shard: int, offset:
     block = episodes[lo:hi]
     k = offset % len(block)
     return block[k:] + block[:k]
+
+
+def stage_expert(tc: Any, stage: str) -> str | None:
+    """The oracle the env workers run beside the envs: the imitated expert in bc / dagger, the teacher in ppo
+    (``VectorPointNavEnv``'s name for it), None for plain PPO."""
+    if stage != "ppo":
+        return tc.expert
+    return {"none": None, "oracle": "follower", "planner": "planner"}[tc.teacher]
 
 
 def stage_budget(config: Config, stage: str) -> int:
@@ -369,6 +428,9 @@ class _PolicyRun:
     last_path: Path
     update: int = 0
     env_steps: int = 0
+    aux: AuxiliaryHeads | None = None
+    """The auxiliary heads (``policy_train.aux_tasks``), trained beside the policy and saved as ``aux``."""
+    ddp_aux: torch.nn.Module | None = None
     saved_collection: dict[str, Any] | None = None
     """The resumed checkpoint's ``collection`` entry (None when starting, or for checkpoints written before it)."""
     env_offset: int = 0
@@ -383,6 +445,8 @@ class _PolicyRun:
                 "update": self.update, "env_steps": self.env_steps,
                 "rng": all_rng_states(world, {"sampling": self.generator}), "world_size": world,
                 "seed": self.config.policy_train.seed}
+        if self.aux is not None:
+            ckpt["aux"] = self.aux.state_dict()
         if collection is not None:
             ranks: list[Any] = [collection]
             if world > 1:
@@ -391,7 +455,7 @@ class _PolicyRun:
             ckpt["collection"] = {"format": COLLECTION_FORMAT, "env_offset": self.env_offset,
                                   "num_envs": self.config.policy_train.num_envs, "world_size": world,
                                   "episodes_sha256": collection["episodes_sha256"], "ranks": ranks}
-        bad = nonfinite_weights(ckpt["model"])
+        bad = nonfinite_weights({**ckpt["model"], **{f"aux.{k}": v for k, v in ckpt.get("aux", {}).items()}})
         if bad:  # identical on every rank (DDP averages the gradients), so every rank stops here
             raise DivergedError(f"policy train: {len(bad)} weight tensors became NaN or infinite by update "
                                 f"{self.update} (lr {self.config.policy_train.lr:g}); not saved, {self.last_path} "
@@ -422,23 +486,39 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     seed_everything(tc.seed + info.rank)
     generator = torch.Generator().manual_seed(tc.seed + info.rank)
     model = build_policy(config).to(info.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=stage_lr(tc, stage, 0, stage_budget(config, stage)),
-                                 eps=tc.adam_eps)
+    aux = build_aux_heads(config)
+    params = list(model.parameters()) + (list(aux.parameters()) if aux is not None else [])
+    optimizer = torch.optim.Adam(params, lr=stage_lr(tc, stage, 0, stage_budget(config, stage)), eps=tc.adam_eps)
     if init_state is not None:
         load_weights(model, init_state["model"], init, "policy", PolicyCheckpointError)
     update = env_steps = 0
     if state is not None:
         load_weights(model, state["model"], last_path, "policy", PolicyCheckpointError)
+        if aux is not None:
+            if not isinstance(state.get("aux"), dict):
+                raise PolicyCheckpointError(f"{last_path}: holds no auxiliary heads' weights for {tc.aux_tasks}")
+            load_weights(aux, state["aux"], last_path, "auxiliary heads", PolicyCheckpointError)
         load_optimizer(optimizer, state, last_path, PolicyCheckpointError)
         update, env_steps = state["update"], state["env_steps"]
         if state["world_size"] == info.world_size:
             set_rng_state(state["rng"][info.rank], {"sampling": generator})
     ddp_model = DistributedDataParallel(model) if info.world_size > 1 else model
+    ddp_aux = DistributedDataParallel(aux) if aux is not None and info.world_size > 1 else aux
     run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main,
                      purge_key="update")
     saved = state.get("collection") if state is not None else None
     return _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
-                      env_steps, saved_collection=saved if isinstance(saved, dict) else None), state is not None
+                      env_steps, aux=aux, ddp_aux=ddp_aux,
+                      saved_collection=saved if isinstance(saved, dict) else None), state is not None
+
+
+def build_aux_heads(config: Config) -> AuxiliaryHeads | None:
+    """The auxiliary heads of ``config.policy_train.aux_tasks`` for ``config``'s policy (None without tasks)."""
+    tc = config.policy_train
+    if not tc.aux_tasks:
+        return None
+    return AuxiliaryHeads(tc.aux_tasks, config.policy.rnn_hidden, config.policy.hidden_size, tc.aux_hidden,
+                          tc.cpc_steps)
 
 
 def _use_threads(threads: int) -> None:
@@ -448,12 +528,13 @@ def _use_threads(threads: int) -> None:
 
 
 def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor,
-           buffer: deque[tuple[Rollout, torch.Tensor]]) -> dict[str, list[float]]:
+           buffer: deque[tuple[Rollout, torch.Tensor]], teacher_coef: float = 0.0) -> dict[str, list[float]]:
     """The update's gradient steps: ``ppo_epochs`` passes of clipped PPO over ``rollout``, or ``il_epochs`` passes of
     imitation over the rollouts in ``buffer`` (this one appended); mini-batches split the environments. Returns
     each loss term and the gradient norm per mini-batch."""
     tc = run.config.policy_train
     run.model.train()
+    params = list(run.model.parameters()) + (list(run.aux.parameters()) if run.aux is not None else [])
     stats: dict[str, list[float]] = {}
     if run.stage == "ppo":
         passes = [(rollout, advantages, returns)] * tc.ppo_epochs
@@ -464,16 +545,18 @@ def _learn(run: _PolicyRun, rollout: Rollout, advantages: torch.Tensor, returns:
         order = torch.randperm(r.masks.shape[1], generator=run.generator)
         for index in order.chunk(tc.num_mini_batches):
             if run.stage == "ppo":
-                losses = ppo_minibatch_loss(run.ddp_model, r, index, adv, ret, tc)
+                losses = ppo_minibatch_loss(run.ddp_model, r, index, adv, ret, tc, teacher_coef, run.ddp_aux,
+                                            run.generator)
             else:
-                losses = imitation_loss(run.ddp_model, r, index, ret if tc.il_value_loss else None, tc.value_coef)
+                losses = imitation_loss(run.ddp_model, r, index, ret if tc.il_value_loss else None, tc.value_coef,
+                                        run.ddp_aux, tc.aux_coef, run.generator)
             if run.info.world_size == 1 and not bool(torch.isfinite(losses["total"].detach())):
                 loss = float(losses["total"].detach())
                 raise DivergedError(f"policy train: the {run.stage} loss is {loss:g} at update {run.update + 1} (lr "
                                     f"{tc.lr:g}); stopped before that step, {run.last_path} keeps the last checkpoint")
             run.optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.max_grad_norm)
+            grad_norm = torch.nn.utils.clip_grad_norm_(params, tc.max_grad_norm)
             run.optimizer.step()
             for k, v in losses.items():
                 stats.setdefault(k, []).append(float(v.detach()))
@@ -526,6 +609,30 @@ def _episode_record(info: dict[str, Any]) -> dict[str, Any]:
             "noisy_goal": bool(info["noisy_goal"])}
 
 
+def check_oracle_scenes(config: Config, stage: str, episodes: list[Episode], scenes_dir: str | Path | None,
+                        scene_cache: str | Path | bool | None) -> None:
+    """When the stage runs an oracle (the bc / dagger expert, the ppo teacher), every mesh scene of ``episodes``
+    must give it geodesics: SceneError naming the scene (and the oracle) unless the scene prepares and each of its
+    episodes has start and goal on one navigable island. Run before any environment starts; procedural houses are
+    generated navigable and skipped."""
+    expert = stage_expert(config.policy_train, stage)
+    if expert is None:
+        return
+    who = f"policy train --stage {stage}: the {'teacher' if stage == 'ppo' else 'expert'} ({expert})"
+    by_scene: dict[str, list[Episode]] = {}
+    for e in episodes:
+        if parse_scene_id(e.scene_id) is None:
+            by_scene.setdefault(e.scene_id, []).append(e)
+    for sid, scene_episodes in by_scene.items():
+        try:
+            scene = load_scene(sid, config, scenes_dir=scenes_dir, floor_y=scene_episodes[0].start_position[1],
+                               scene_cache=scene_cache)
+            for e in scene_episodes:
+                check_episode(e, scene, f"scene {sid!r}")
+        except (SceneError, EpisodeError) as err:
+            raise SceneError(f"{who} needs geodesics in scene {sid!r}, which has none usable: {err}") from err
+
+
 def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path | None,
                scene_cache: str | Path | bool | None, saved: dict[str, Any] | None) -> VectorPointNavEnv:
     """This rank's vector env: ``num_envs`` contiguous shards of the episodes, rotated past those already seen (or,
@@ -539,7 +646,7 @@ def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path 
     offset = run.env_offset
     shards = [shard_episodes(episodes, total_envs, rank * tc.num_envs + i, offset) for i in range(tc.num_envs)]
     return VectorPointNavEnv(run.config, shards, envs_per_worker=tc.envs_per_worker, seed=tc.seed + 1000 * rank,
-                             expert=tc.expert if run.stage != "ppo" else None, scenes_dir=scenes_dir,
+                             expert=stage_expert(tc, run.stage), scenes_dir=scenes_dir,
                              scene_cache=scene_cache)
 
 
@@ -581,6 +688,7 @@ def train_policy(
                           config=config.to_dict())
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
+        check_oracle_scenes(config, stage, episodes, scenes_dir, scene_cache)
         digest = episodes_digest(episodes)
         saved, why_not = _resumable_collection(run, digest) if resumed else (None, None)
         envs = _make_envs(run, episodes, scenes_dir, scene_cache, saved)
@@ -618,7 +726,8 @@ def train_policy(
                                               tc.gamma, tc.gae_lambda)
             recent.extend(_episode_record(f) for f in finished)
             _use_threads(tc.update_threads or tc.torch_threads)
-            stats = _learn(run, rollout, advantages, returns, buffer)
+            teacher_coef = teacher_weight(tc, run.env_steps) if stage == "ppo" else 0.0
+            stats = _learn(run, rollout, advantages, returns, buffer, teacher_coef)
             steps_all = int(mean_over_ranks(torch.tensor(float(rollout.steps * tc.num_envs)), info.world_size)
                             * info.world_size)
             run.update += 1
@@ -626,7 +735,7 @@ def train_policy(
             bar.update(steps_all)
             if run.update % tc.log_every == 0:
                 last = {k: float(np.mean(v)) for k, v in stats.items()}
-                last.update(beta=beta, lr=lr, rollout_steps=rollout.steps,
+                last.update(beta=beta, lr=lr, teacher_coef=teacher_coef, rollout_steps=rollout.steps,
                             env_steps_per_s=steps_all / (time.perf_counter() - t0), collect_s=t_collect,
                             update_s=time.perf_counter() - t0 - t_collect,
                             **_cpu_stats(cpu0, cpu_collect, env_cpu0, envs.cpu_seconds()),

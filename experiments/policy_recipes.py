@@ -1,0 +1,199 @@
+"""Which PPO recipe learns most per env step, on val: PPO vs + auxiliary losses vs + teacher vs both, from one start.
+
+Every run starts from the same policy (default: the shipped ``mapless/checkpoints/policy_cpu.pt``) with the same
+PPO settings (the shipped policy's last stage: lr 1e-4, terminal reward 2.5 x SPL) and the same training episodes,
+for ``--steps`` env steps; the recipes differ only in the added terms:
+
+* ``ppo``: nothing added;
+* ``aux``: ``--aux inverse_dynamics,temporal_distance,cpc_a`` (weight 0.1 each);
+* ``teacher``: ``--teacher planner``, weight 0.5 annealed linearly to 0 over the first two thirds of the steps;
+* ``both``: the two together.
+
+Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume continues bit for bit), its weights are
+exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
+--agent gt-policy``); the start policy is evaluated once the same way. Everything is resumable: re-running the
+command skips finished snapshots and evaluations, so the grid may be spread over sessions (SIGTERM stops it after
+the current step). ``--summary`` prints the curves as JSON (val Success / SPL with 95 % intervals per snapshot) and
+``--plot`` draws them.
+
+    nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes > outputs/recipes.log 2>&1 &
+    .venv/bin/python experiments/policy_recipes.py --out outputs/recipes --summary --plot outputs/recipes/curves.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+RECIPES = {
+    "ppo": [],
+    "aux": ["--aux", "inverse_dynamics,temporal_distance,cpc_a"],
+    "teacher": ["--teacher", "planner", "--teacher-coef", "0.5"],
+    "both": ["--aux", "inverse_dynamics,temporal_distance,cpc_a", "--teacher", "planner", "--teacher-coef", "0.5"],
+}
+COMMON = ["--stage", "ppo", "--lr", "1e-4", "--terminal-reward", "spl", "--checkpoint-every", "10"]
+STEPS_PER_UPDATE = 6 * 64
+"""The cpu preset's env steps per update (6 envs x 64 steps)."""
+
+stopping = False
+current: subprocess.Popen | None = None
+
+
+def _on_term(signum, frame):
+    """Stop after the current step: the running command gets the signal too (training checkpoints and exits)."""
+    global stopping
+    stopping = True
+    if current is not None and current.poll() is None:
+        current.send_signal(signum)
+
+
+def run(cmd: list[str]) -> int:
+    global current
+    print("+", " ".join(cmd), flush=True)
+    proc = current = subprocess.Popen(cmd)
+    while True:
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            proc.send_signal(signal.SIGINT)
+
+
+def mapless(*args: str) -> list[str]:
+    return [sys.executable, "-m", "mapless.cli", *args]
+
+
+def evaluate(checkpoint: Path, episodes: int) -> Path | None:
+    out = checkpoint.with_suffix(".val.json")
+    if out.exists():
+        return out
+    code = run(mapless("eval", "--agent", "gt-policy", "--policy-checkpoint", str(checkpoint), "--split", "val",
+                       "--episodes", str(episodes), "--json", str(out), "--figures", str(out.parent / "figures")))
+    return out if code == 0 else None
+
+
+def train_grid(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes_file = Path(args.episodes_file)
+    evaluate_start = out / "start.pt"
+    if not evaluate_start.exists():
+        run(mapless("policy", "export", args.init, str(evaluate_start)))
+    evaluate(evaluate_start, args.val_episodes)
+    total_updates = math.ceil(args.steps / STEPS_PER_UPDATE)
+    every = max(1, args.snapshot_steps // STEPS_PER_UPDATE)
+    marks = list(range(every, total_updates, every)) + [total_updates]
+    for seed in args.seeds:
+        for recipe in args.recipes:
+            run_dir = out / f"{recipe}-s{seed}"
+            for mark in marks:
+                if stopping:
+                    return 0
+                snap = run_dir / f"snap-u{mark:05d}.pt"
+                if not snap.exists():
+                    extra = list(RECIPES[recipe])
+                    if "--teacher" in extra:  # kickstarting: the teacher's weight anneals to 0 by 2/3 of the run
+                        extra += ["--teacher-anneal-steps", str(args.steps * 2 // 3)]
+                    code = run(mapless("policy", "train", *COMMON, *extra, "--out", str(run_dir),
+                                       "--init", args.init, "--episodes-file", str(episodes_file), "--steps",
+                                       str(args.steps), "--seed", str(seed), "--max-updates", str(mark)))
+                    if code != 0 or stopping:
+                        return code
+                    if run(mapless("policy", "export", str(run_dir / "last.pt"), str(snap))) != 0:
+                        return 1
+                if stopping:
+                    return 0
+                evaluate(snap, args.val_episodes)
+    return 0
+
+
+def _wilson(k: float, n: int) -> tuple[float, float]:
+    if n == 0:
+        return math.nan, math.nan
+    z, p = 1.96, k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def _point(path: Path) -> dict:
+    data = json.loads(path.read_text())
+    eps = data["episodes"]
+    spl = [e["spl"] for e in eps]
+    n = len(spl)
+    mean = sum(spl) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in spl) / (n - 1)) if n > 1 else math.nan
+    success = sum(e["success"] for e in eps)
+    return {"episodes": n, "success": success / n, "success_ci": _wilson(success, n), "spl": mean,
+            "spl_ci": (mean - 1.96 * sd / math.sqrt(n), mean + 1.96 * sd / math.sqrt(n))}
+
+
+def summary(args: argparse.Namespace) -> dict:
+    out = Path(args.out)
+    result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
+                    "runs": {}}
+    for run_dir in sorted(p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
+        points = []
+        for val in sorted(run_dir.glob("snap-u*.val.json")):
+            update = int(val.name[len("snap-u"):].split(".")[0])
+            points.append({"update": update, "env_steps": update * STEPS_PER_UPDATE, **_point(val)})
+        result["runs"][run_dir.name] = points
+    return result
+
+
+def plot(result: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green"}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for name, points in result["runs"].items():
+        recipe, seed = name.rsplit("-s", 1)
+        start = [result["start"]] if result["start"] else []
+        xs = [0] * len(start) + [p["env_steps"] for p in points]
+        for ax, key in zip(axes, ("spl", "success")):
+            ys = [p[key] for p in start + points]
+            ax.plot(xs, ys, color=colours.get(recipe, "black"), linestyle="-" if seed == "0" else "--",
+                    marker="o", markersize=3, label=f"{recipe} (seed {seed})")
+    for ax, key in zip(axes, ("val SPL", "val Success")):
+        ax.set_xlabel("PPO env steps from the shipped policy")
+        ax.set_ylabel(key)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    n = result["start"]["episodes"] if result["start"] else "?"
+    fig.suptitle(f"PPO recipes on {n} val episodes, ground-truth localization")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="outputs/recipes")
+    parser.add_argument("--init", default="mapless/checkpoints/policy_cpu.pt")
+    parser.add_argument("--episodes-file", default="outputs/policy/train_episodes.json.gz")
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--snapshot-steps", type=int, default=50_000)
+    parser.add_argument("--val-episodes", type=int, default=200)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    parser.add_argument("--summary", action="store_true", help="print the curves as JSON instead of training")
+    parser.add_argument("--plot", default=None, help="with --summary: write the curves PNG here")
+    args = parser.parse_args()
+    if args.summary:
+        result = summary(args)
+        print(json.dumps(result, indent=1))
+        if args.plot:
+            plot(result, args.plot)
+        return 0
+    signal.signal(signal.SIGTERM, _on_term)
+    return train_grid(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
