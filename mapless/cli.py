@@ -606,7 +606,8 @@ def cmd_bench_vo(args: argparse.Namespace) -> int:
 def cmd_bench_ppo(args: argparse.Namespace) -> int:
     from mapless.bench.ppo import bench_ppo
 
-    result = bench_ppo(preset=args.preset, updates=args.updates, repeats=args.repeats)
+    result = bench_ppo(preset=args.preset, updates=args.updates, repeats=args.repeats, teacher=args.teacher,
+                       aux_tasks=args.aux)
     return _bench_output(result, args)
 
 
@@ -854,6 +855,10 @@ COMMANDS = [
         PRESET, arg("--json", action="store_true", help="print every run as one JSON object (default: the medians)"),
         arg("--updates", type=_int_at_least(2), default=6, help="timed PPO updates (the first is excluded)"),
         arg("--repeats", type=positive_int, default=3, help="timed vector-env runs"),
+        arg("--teacher", default="none", choices=TEACHERS,
+            help="also time PPO with this teacher (and with --aux, both together)"),
+        arg("--aux", type=aux_task_list, default=(),
+            help="also time PPO with these auxiliary losses (comma-separated)"),
     ], cmd_bench_ppo),
     Command(("bench", "odometry"), "milliseconds per step of the learned, geometric and fused odometries", [
         arg("--json", action="store_true", help="print every figure as one JSON object (default: key: value lines)"),

@@ -24,7 +24,24 @@ def test_bench_ppo_tiny_reports_both_rates_and_their_ratio():
         assert cpu["vector_env"][part] > 0
     for part in ("env", "inference", "learn"):
         assert cpu["ppo"][part] > 0
+    assert cpu["ppo"]["teacher"] == 0.0
     assert cpu["ppo"]["total"] == cpu["ppo"]["env"] + cpu["ppo"]["inference"] + cpu["ppo"]["learn"]
     assert result["cpu_bound_ratio"] == cpu["vector_env"]["total"] / cpu["ppo"]["total"]
     # the loop's own work (a forward per step, gradient steps) costs more CPU than sending actions does
     assert cpu["ppo"]["total"] > cpu["vector_env"]["total"]
+
+
+@pytest.mark.slow
+def test_bench_ppo_times_the_teacher_and_the_auxiliary_heads_beside_plain_ppo():
+    result = json.loads(json.dumps(bench_ppo("tiny", updates=2, repeats=1, teacher="planner",
+                                             aux_tasks=("inverse_dynamics", "cpc_a"))))
+    variants = result["variants"]
+    assert list(variants) == ["ppo", "aux", "teacher", "both"]
+    assert variants["ppo"]["cpu_ms_per_env_step"] == result["cpu_ms_per_env_step"]["ppo"]
+    assert variants["ppo"]["cpu_ms_per_env_step"]["teacher"] == 0.0 == variants["aux"]["cpu_ms_per_env_step"]["teacher"]
+    assert variants["teacher"]["cpu_ms_per_env_step"]["teacher"] > 0
+    assert variants["both"]["cpu_ms_per_env_step"]["teacher"] > 0
+    added = result["added_cpu_ms_per_env_step"]
+    assert added["teacher"]["teacher"] == variants["teacher"]["cpu_ms_per_env_step"]["teacher"]
+    assert added["aux"]["learn"] == pytest.approx(variants["aux"]["cpu_ms_per_env_step"]["learn"]
+                                                  - variants["ppo"]["cpu_ms_per_env_step"]["learn"])

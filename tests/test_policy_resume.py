@@ -22,7 +22,8 @@ from mapless.task.env import PointNavEnv
 from mapless.task.episodes import generate_split_episodes
 from mapless.task.vector_env import VectorPointNavEnv
 
-TIMING = {"time", "env_steps_per_s", "collect_s", "update_s", "collect_cpu_s", "update_cpu_s", "env_busy_cpu_s", "env_cpu_s"}
+TIMING = {"time", "env_steps_per_s", "collect_s", "update_s", "collect_cpu_s", "update_cpu_s", "env_busy_cpu_s",
+          "env_cpu_s", "expert_cpu_s"}
 """Log fields that measure time: they differ between any two runs."""
 
 

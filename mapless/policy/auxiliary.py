@@ -159,8 +159,8 @@ def sample_negatives(steps: int, shape: tuple[int, int], generator: torch.Genera
 
 
 class AuxiliaryHeads(nn.Module):
-    """The heads of the chosen ``tasks`` (``mapless.names.AUX_TASKS``) for a belief of ``belief_dim`` and a visual embedding of
-    ``visual_dim``; calling it computes each task's loss on a (T, N) batch of sequences."""
+    """The heads of the chosen ``tasks`` (``mapless.names.AUX_TASKS``) for a belief of ``belief_dim`` and a visual
+    embedding of ``visual_dim``; calling it computes each task's loss on a (T, N) batch of sequences."""
 
     def __init__(self, tasks: Sequence[str], belief_dim: int, visual_dim: int, hidden: int = 128,
                  cpc_steps: int = 4) -> None:

@@ -708,7 +708,7 @@ def train_policy(
         stop.install()
         signalled = False
         while run.env_steps < budget and (max_updates is None or run.update < max_updates) and not signalled:
-            t0, cpu0, env_cpu0 = time.perf_counter(), time.process_time(), envs.cpu_seconds()
+            t0, cpu0, env_cpu0 = time.perf_counter(), time.process_time(), envs.cpu_breakdown()
             frac = min(1.0, run.env_steps / budget) if budget else 1.0
             beta = {"bc": 1.0, "ppo": 0.0}.get(
                 stage, tc.dagger_beta_start + (tc.dagger_beta_end - tc.dagger_beta_start) * frac)
@@ -738,7 +738,7 @@ def train_policy(
                 last.update(beta=beta, lr=lr, teacher_coef=teacher_coef, rollout_steps=rollout.steps,
                             env_steps_per_s=steps_all / (time.perf_counter() - t0), collect_s=t_collect,
                             update_s=time.perf_counter() - t0 - t_collect,
-                            **_cpu_stats(cpu0, cpu_collect, env_cpu0, envs.cpu_seconds()),
+                            **_cpu_stats(cpu0, cpu_collect, env_cpu0, envs.cpu_breakdown()),
                             explained_variance=explained_variance(rollout.values.flatten(), returns.flatten()),
                             **_recent_stats(recent))
                 _log_update(run, last, bar)
@@ -761,12 +761,14 @@ def train_policy(
             dist.destroy_process_group()
 
 
-def _cpu_stats(cpu0: float, cpu_collect: float, env_cpu0: tuple[float, float],
-               env_cpu1: tuple[float, float]) -> dict[str, float]:
+def _cpu_stats(cpu0: float, cpu_collect: float, env_cpu0: tuple[float, float, float],
+               env_cpu1: tuple[float, float, float]) -> dict[str, float]:
     """The update's CPU seconds: this process while collecting (inference, preprocessing, bookkeeping) and while
-    learning (GAE, gradient steps), and the env workers' (busy: serving steps; total: with their polling)."""
+    learning (GAE, gradient steps), and the env workers' (busy: serving steps; total: with their polling; expert:
+    the part of busy the expert or teacher took)."""
     return {"collect_cpu_s": cpu_collect, "update_cpu_s": time.process_time() - cpu0 - cpu_collect,
-            "env_busy_cpu_s": env_cpu1[0] - env_cpu0[0], "env_cpu_s": env_cpu1[1] - env_cpu0[1]}
+            "env_busy_cpu_s": env_cpu1[0] - env_cpu0[0], "env_cpu_s": env_cpu1[1] - env_cpu0[1],
+            "expert_cpu_s": env_cpu1[2] - env_cpu0[2]}
 
 
 def _recent_stats(recent: deque[dict[str, Any]]) -> dict[str, float]:

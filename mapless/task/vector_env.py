@@ -216,8 +216,13 @@ class VectorPointNavEnv:
         """CPU seconds the workers have used so far, summed over workers: (busy, total). ``busy`` counts only the
         time spent serving commands (stepping, rendering, the experts), ``total`` adds the polling between commands
         (``spin_wait_s``). Differences of two calls give a stretch's cost, whatever its wall time."""
+        busy, total, _ = self.cpu_breakdown()
+        return busy, total
+
+    def cpu_breakdown(self) -> tuple[float, float, float]:
+        """``cpu_seconds`` and, third, the part of ``busy`` the experts took (their ``act`` calls)."""
         answers = self._broadcast([("cpu", None)] * len(self._groups))
-        return float(sum(busy for busy, _ in answers)), float(sum(total for _, total in answers))
+        return tuple(float(sum(a[k] for a in answers)) for k in range(3))  # type: ignore[return-value]
 
     def close(self) -> None:
         """Stop the workers and unlink the shared memory (idempotent)."""
@@ -325,6 +330,8 @@ class _Hosted:
         self.shms: list[SharedMemory] = []
         self.buffers: dict[str, np.ndarray] = {}
         self.rows: list[dict[str, np.ndarray]] = []
+        self.expert_s = 0.0
+        """CPU seconds spent in the experts' ``act``."""
 
     def attach(self, data: dict[str, tuple[str, tuple[int, ...], str]]) -> None:
         """Map the parent's shared buffers {key: (name, shape, dtype)}; this worker writes rows ``env_indices``."""
@@ -338,7 +345,9 @@ class _Hosted:
                  oracle: Any) -> None:
         _write(row, obs)
         if oracle is not None:
+            start = time.process_time()
             info["expert_action"] = oracle.act(obs)
+            self.expert_s += time.process_time() - start
 
     def reset(self, seeds: list[int | None]) -> list[dict[str, Any]]:
         infos = []
@@ -435,7 +444,7 @@ def _worker(
             if command == "close":
                 return
             if command == "cpu":
-                conn.send(("ok", (busy_s, time.process_time())))
+                conn.send(("ok", (busy_s, time.process_time(), hosted.expert_s if hosted is not None else 0.0)))
                 continue
             start = time.process_time()
             try:
