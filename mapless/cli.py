@@ -637,8 +637,10 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     summary = write_report(args.results, args.out)
     skipped = f" ({len(summary['skipped'])} left out: see report.md's notes)" if summary["skipped"] else ""
-    print(f"mapless report: {len(args.results)} result files{skipped} -> {args.out}/report.md, table1/table2 .md + "
-          ".png", file=sys.stderr)
+    print(f"mapless report: {len(args.results)} result files{skipped} -> {args.out}/report.md, table1/table2/beyond "
+          ".md + .png", file=sys.stderr)
+    for s in summary["skipped"]:
+        print(f"mapless report: left out {s['file']}: {', '.join(s['reasons'])}", file=sys.stderr)
     if args.json:
         _print_json(summary)
     return 0

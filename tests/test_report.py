@@ -258,14 +258,51 @@ def test_report_fails_on_an_invalid_result_naming_it(tmp_path, capsys, patch, pr
     assert not out.exists()  # nothing written from the valid one alone
 
 
-def test_a_valid_result_outside_the_tables_is_skipped_and_counted(tmp_path, capsys):
-    fused = result("vo-fused", 0.8, 0.7, vo={})
-    paths = write(tmp_path, [result("planner", 0.9, 0.8), fused])
+def test_every_agent_has_a_row_and_a_file_no_table_takes_is_listed_with_its_reason(tmp_path, capsys):
+    """The README's five rows: planner, GT policy, the paper's VO agent (its VO fine-tuned from a checkpoint of its
+    own family), geometric and fused odometry; plus one result of another preset, which no table takes."""
+    own_family = {"init": "vo_prev.pt", "init_families": ["apartment"]}
+    rows = [result("planner", 0.99, 0.82), result("gt-policy", 0.99, 0.72),
+            result("vo-tta", 0.73, 0.54, vo=own_family), result("vo-geometric", 0.57, 0.43),
+            result("vo-fused-tta", 0.96, 0.70, vo={**own_family, "tta": True}),
+            result("planner", 0.9, 0.8, preset="tiny")]
+    paths = write(tmp_path, rows)
     assert main(["report", *map(str, paths), "--out", str(tmp_path / "r"), "--json"]) == 0
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
-    assert summary["skipped"] == [f"skipped {paths[1]}: agent 'vo-fused' has no row in the paper's tables"]
-    assert "(1 left out: see report.md's notes)" in captured.err
+    placed = {f for t in ("table1", "table2", "beyond") for row in summary[t]["rows"] for f in row["files"]}
+    assert placed == set(map(str, paths[:5]))
+    assert [r["label"] for r in summary["table1"]["rows"]] == ["planner", "gt-policy", "resnet18 2FC Flip TTA 500k"]
+    assert [r["agent"] for r in summary["beyond"]["rows"]] == ["vo-geometric", "vo-fused-tta"]
+    assert summary["beyond"]["rows"][1]["vo"] == "resnet18 2FC Flip TTA 500k"
+    assert summary["table2"]["rows"] == []  # fine-tuning within its family is no transfer
+    assert summary["skipped"] == [{"file": str(paths[5]),
+                                   "reasons": ["preset 'tiny', the majority of results is 'cpu'"]}]
+    assert f"left out {paths[5]}: preset 'tiny'" in captured.err
+    assert "Beyond the paper" in (tmp_path / "r" / "report.md").read_text()
+    assert (tmp_path / "r" / "beyond.png").read_bytes().startswith(PNG_MAGIC)
+
+
+def test_the_demos_result_alone_is_a_beyond_the_paper_row(tmp_path, capsys):
+    """``report outputs/demo/result.json`` (the fused agent with TTA) exited 0 with empty tables."""
+    paths = write(tmp_path, [result("vo-fused-tta", 0.875, 0.62, vo={})])
+    assert main(["report", str(paths[0]), "--out", str(tmp_path / "r"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [row["files"] for row in summary["beyond"]["rows"]] == [[str(paths[0])]] and summary["skipped"] == []
+
+
+def test_a_report_with_no_row_is_refused_naming_each_file_and_writes_nothing(tmp_path, monkeypatch):
+    """Every valid result has a table today; should none fit (a table's rule changed), nothing is written and
+    the error lists each file with its reason."""
+    from mapless.eval import report
+
+    paths = write(tmp_path, [result("planner", 0.9, 0.8), result("gt-policy", 0.9, 0.7)])
+    for name in ("table1", "table2", "beyond_table"):
+        monkeypatch.setattr(report, name, lambda results, name=name: report.Table(name, ["x"], [], notes=[]))
+    with pytest.raises(MaplessError, match=r"none of the 2 result files fits a table \(.*r00_planner.json: fits no "
+                                           r"table; .*r01_gt-policy.json: fits no table\)"):
+        write_report(paths, tmp_path / "r")
+    assert not (tmp_path / "r").exists()
 
 
 def test_every_agent_name_the_evaluation_writes_is_a_valid_result():

@@ -1,4 +1,5 @@
-"""Paper-style tables from ``mapless eval`` result JSONs: Table 1 (VO ablation) and Table 2 (transfer).
+"""Paper-style tables from ``mapless eval`` result JSONs: Table 1 (VO ablation), Table 2 (transfer) and the agents
+beyond the paper (geometric and fused odometry).
 
 Only result files are read, never checkpoints, so a report can be rebuilt anywhere the JSONs are. Several results
 that share a table row are seeds: a cell is the mean over seeds of each seed's episode mean, with a 95 % interval
@@ -11,17 +12,25 @@ metres.
 Rows and what goes where:
 
 * Table 1 holds one row per VO variant, keyed by (encoder, embedding, flip_p > 0, swap_p > 0, tta, train_pairs),
-  from VO results evaluated in-domain (``episodes_family`` among the VO's training families) and not fine-tuned,
+  from VO results evaluated in-domain (``episodes_family`` among the VO's training families) whose VO was not
+  fine-tuned across families (a VO fine-tuned from a checkpoint of its own families is in Table 1 like any other),
   after reference rows for the oracle, planner and gt-policy agents. The embedding is keyed by its value ('fc1' /
   'fc2', the paper's 1FC / 2FC), not only by whether there is one, so that rows 2 and 3 of the paper stay apart.
-* Table 2 holds, for every VO variant with at least one transfer result (evaluated out of domain, or fine-tuned),
-  one row per (training families, eval family, fine-tuned), in-domain rows included so the drop is visible.
+* Table 2 holds, for every VO variant with at least one transfer result (evaluated out of domain, or fine-tuned
+  from a checkpoint of other families), one row per (training families, eval family, fine-tuned), in-domain rows
+  included so the drop is visible.
+* "Beyond the paper" holds the agents whose localization the paper does not have: ``vo-geometric`` (depth ICP)
+  and ``vo-fused`` / ``vo-fused-tta`` (ICP started from and regularised by the learned VO), one row per (agent, VO
+  variant, eval episodes).
+
+Every result lands in at least one table or is listed as skipped with its reasons (``report --json``:
+``skipped``); a report with no row at all is refused (MaplessError, exit 2).
 
 Every input must be a valid result (``EvalResult.from_dict``) whose entries the tables read have their types
 (``config`` an object, ``preset`` a string, ``vo`` / ``policy`` objects with string checkpoints, numeric ``flip_p``,
 ...; ``load_results``): a file that is not one stops the report, naming it.
-Valid results of another preset than the majority, of agents beyond the paper's (``vo-fused``, ...), duplicates
-and rows that do not fit a table are skipped with a note naming the file.
+Valid results of another preset than the majority, duplicates and rows that do not fit a table are skipped with
+a note naming the file.
 """
 
 from __future__ import annotations
@@ -44,6 +53,11 @@ from mapless.task.metrics import mean_ci95
 
 REFERENCE_AGENTS = ("oracle", "planner", "gt-policy")
 """Agents with ground-truth localization, shown as Table 1 reference rows in this order."""
+BEYOND_AGENTS = ("vo-geometric", "vo-fused", "vo-fused-tta")
+"""Agents whose odometry goes beyond the paper, in the "beyond the paper" table in this order."""
+BEYOND_HEADER = ["Agent", "Odometry", "VO", "Eval on", "Seeds", "Success", "SPL", "SoftSPL", "Loc. err (m)"]
+ODOMETRY_LABEL = {"vo-geometric": "depth ICP, no training", "vo-fused": "ICP + learned VO (fused)",
+                  "vo-fused-tta": "ICP + learned VO with TTA (fused)"}
 ENCODER_ORDER = ("tiny", "resnet18", "resnet50")
 EMBEDDING_ORDER = ("none", "fc1", "fc2")
 EMBEDDING_LABEL = {"none": "", "fc1": "1FC", "fc2": "2FC"}
@@ -244,6 +258,12 @@ def _fine_tuned(result: dict[str, Any]) -> bool:
     return result["vo"].get("init") is not None
 
 
+def _across_families(result: dict[str, Any]) -> bool:
+    """Fine-tuned from a checkpoint trained on other families than this VO's (the paper's Table 2 fine-tuning)."""
+    origin = tuple(result["vo"].get("init_families") or ())
+    return _fine_tuned(result) and bool(origin) and set(origin) != set(_families(result))
+
+
 def _identity(result: dict[str, Any]) -> tuple:
     """What makes two results the same run: agent, checkpoints, eval seed, episodes and preset."""
     vo, policy = result.get("vo") or {}, result.get("policy") or {}
@@ -262,8 +282,8 @@ def _common(results: list[dict[str, Any]]) -> tuple[list[tuple[int, dict[str, An
         name = _name(r, i)
         if r.get("preset") != preset:
             notes.append(f"skipped {name}: preset {r.get('preset')!r}, the majority of results is {preset!r}")
-        elif r["agent"] not in REFERENCE_AGENTS + VO_AGENTS:
-            notes.append(f"skipped {name}: agent {r['agent']!r} has no row in the paper's tables")
+        elif r["agent"] not in REFERENCE_AGENTS + VO_AGENTS + BEYOND_AGENTS:
+            notes.append(f"skipped {name}: agent {r['agent']!r} has no row in any table")
         elif _identity(r) in seen:
             notes.append(f"skipped {name}: the same run as {seen[_identity(r)]} (not another seed)")
         else:
@@ -314,10 +334,13 @@ def _table1_groups(results: list[dict[str, Any]]) -> tuple[list[dict[str, Any]],
     vo_in, refs = [], []
     for i, r in kept:
         name = _name(r, i)
+        if r["agent"] in BEYOND_AGENTS:
+            continue  # the "beyond the paper" table's
         if r["agent"] in REFERENCE_AGENTS:
             refs.append((name, r))
-        elif _fine_tuned(r):
-            notes.append(f"skipped {name}: VO fine-tuned from {r['vo'].get('init')} (Table 2 only)")
+        elif _across_families(r):
+            notes.append(f"skipped {name}: VO fine-tuned on {'+'.join(_families(r))} from a "
+                         f"{'+'.join(r['vo'].get('init_families') or ())} checkpoint (across families: Table 2 only)")
         elif not _in_domain(r):
             notes.append(f"skipped {name}: VO trained on {'+'.join(_families(r)) or '?'} evaluated on "
                          f"{r.get('episodes_family') or 'an episodes file'} (out of domain, Table 2 only)")
@@ -393,18 +416,19 @@ def table2(results: list[dict[str, Any]]) -> Table:
     vo = [(_name(r, i), r) for i, r in kept if r["agent"] in VO_AGENTS]
     others = Counter(r["agent"] for _, r in kept if r["agent"] not in VO_AGENTS)
     if others:
-        notes.append("not in Table 2 (no VO): " + ", ".join(f"{n} {a}" for a, n in sorted(others.items())))
-    transfer = {_vo_key(r) for _, r in vo if not _in_domain(r) or _fine_tuned(r)}
+        notes.append("not in Table 2 (no learned-VO agent): " + ", ".join(f"{n} {a}" for a, n in
+                                                                         sorted(others.items())))
+    transfer = {_vo_key(r) for _, r in vo if not _in_domain(r) or _across_families(r)}
     by_group: dict[tuple, list] = {}
     for name, r in vo:
         if _vo_key(r) not in transfer:
             notes.append(f"not in Table 2: {name} (variant {_variant_label(_vo_key(r))} has no transfer result)")
             continue
         eval_label = r.get("episodes_family") or Path(str(r.get("episodes_source") or "episodes file")).name
-        group = (_vo_key(r), _families(r), eval_label, _in_domain(r), _fine_tuned(r))
+        group = (_vo_key(r), _families(r), eval_label, _in_domain(r), _across_families(r))
         by_group.setdefault(group, []).append((name, r))
     if not transfer:
-        notes.append("no transfer results (a VO evaluated out of domain or fine-tuned)")
+        notes.append("no transfer results (a VO evaluated out of domain, or fine-tuned from other families)")
 
     def order(group: tuple) -> tuple:
         key, fams, eval_label, in_domain, fine = group
@@ -429,6 +453,52 @@ def table2(results: list[dict[str, Any]]) -> Table:
         notes.extend(_mixing_notes(label, [r for _, r in members]))
     return Table(title="Table 2 — transfer across house families (mean over seeds with 95 % interval, ×100)",
                  header=list(TABLE2_HEADER), rows=rows, notes=notes, data=data)
+
+
+def _eval_label(result: dict[str, Any]) -> str:
+    return result.get("episodes_family") or Path(str(result.get("episodes_source") or "episodes file")).name
+
+
+def beyond_table(results: list[dict[str, Any]]) -> Table:
+    """The agents beyond the paper (``BEYOND_AGENTS``): one row per (agent, VO variant, eval episodes)."""
+    kept, notes, _ = _common(results)
+    by_group: dict[tuple, list] = {}
+    for i, r in kept:
+        if r["agent"] not in BEYOND_AGENTS:
+            continue
+        vo = r.get("vo") or {}
+        variant = _variant_label(_vo_key(r)) if vo.get("encoder") else DASH
+        group = (BEYOND_AGENTS.index(r["agent"]), r["agent"], variant, _eval_label(r))
+        by_group.setdefault(group, []).append((_name(r, i), r))
+    rows, data = [], []
+    for group in sorted(by_group):
+        _, agent, variant, eval_label = group
+        members = by_group[group]
+        stats = _stats([r for _, r in members])
+        rows.append([agent, ODOMETRY_LABEL[agent], variant, eval_label, str(len(members)), _pct(stats["success"]),
+                     _pct(stats["spl"]), _pct(stats["soft_spl"]), _metres(stats["localization_error_m"])])
+        data.append({"label": f"{agent} {variant} on {eval_label}", "agent": agent, "odometry": ODOMETRY_LABEL[agent],
+                     "vo": variant, "eval": eval_label, "seeds": len(members), "files": [n for n, _ in members],
+                     **stats})
+        notes.extend(_mixing_notes(f"{agent} {variant}", [r for _, r in members]))
+    if not rows:
+        notes.append("no results of the geometric or fused odometry agents")
+    return Table(title="Beyond the paper — geometric and fused odometry (mean over seeds with 95 % interval, ×100)",
+                 header=list(BEYOND_HEADER), rows=rows, notes=notes, data=data)
+
+
+def _skipped(results: list[dict[str, Any]], tables: list[Table]) -> list[dict[str, Any]]:
+    """Every input in no table's rows, with the tables' notes that name it (its reasons)."""
+    placed = {f for t in tables for row in t.data for f in row["files"]}
+    notes = [n for t in tables for n in t.notes]
+    out = []
+    for i, r in enumerate(results):
+        name = _name(r, i)
+        if name not in placed:
+            reasons = sorted({n.split(": ", 1)[1] if n.startswith(("skipped ", "not in ")) and ": " in n else n
+                              for n in notes if name in n})
+            out.append({"file": name, "reasons": reasons or ["fits no table"]})
+    return out
 
 
 def _overlap(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
@@ -533,25 +603,32 @@ def save_png(table: Table, path: str | Path) -> None:
 
 
 def write_report(paths: list[str | Path], out_dir: str | Path) -> dict[str, Any]:
-    """Read result JSONs and write ``out_dir``/table1.md, table1.png, table2.md, table2.png and report.md (both
-    tables and the Table 1 directions); returns a JSON-serialisable summary with the numbers of every row and
-    the notes on results left out of both tables (``skipped``). MaplessError naming the first invalid file."""
+    """Read result JSONs and write ``out_dir``/table1.md, table1.png, table2.md, table2.png, beyond.md, beyond.png
+    and report.md (the three tables and the Table 1 directions); returns a JSON-serialisable summary with the
+    numbers and files of every row and every input left out of all tables with its reasons (``skipped``).
+    MaplessError naming the first invalid file, or listing every file's reason when no table has a row (nothing is
+    written then)."""
     results = load_results(paths)
+    t1, t2, t3, dirs = table1(results), table2(results), beyond_table(results), directions(results)
+    skipped = _skipped(results, [t1, t2, t3])
+    if not (t1.rows or t2.rows or t3.rows):
+        reasons = "; ".join(f"{s['file']}: {', '.join(s['reasons'])}" for s in skipped)
+        raise MaplessError(f"report: none of the {len(results)} result files fits a table ({reasons})")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t1, t2, dirs = table1(results), table2(results), directions(results)
     files = {}
-    for name, table in (("table1", t1), ("table2", t2)):
+    for name, table in (("table1", t1), ("table2", t2), ("beyond", t3)):
         atomic_write_text(out / f"{name}.md", to_markdown(table))
         save_png(table, out / f"{name}.png")
         files[f"{name}_md"], files[f"{name}_png"] = str(out / f"{name}.md"), str(out / f"{name}.png")
     report = "\n".join(["# mapless report", "", f"From {len(results)} result files.", "", to_markdown(t1),
-                        to_markdown(t2), _directions_markdown(dirs)])
+                        to_markdown(t2), to_markdown(t3), _directions_markdown(dirs)])
     atomic_write_text(out / "report.md", report)
     files["report_md"] = str(out / "report.md")
-    _, skipped, preset = _common(results)
+    preset = _common(results)[2]
     summary = {"preset": preset, "results": len(results), "skipped": skipped, "files": files,
                "table1": {"title": t1.title, "rows": t1.data, "notes": t1.notes},
                "table2": {"title": t2.title, "rows": t2.data, "notes": t2.notes},
+               "beyond": {"title": t3.title, "rows": t3.data, "notes": t3.notes},
                "directions": dirs}
     return json_safe(summary)
