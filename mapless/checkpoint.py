@@ -12,6 +12,7 @@ file or a diverged run never loads and evaluates.
 from __future__ import annotations
 
 import hashlib
+import json
 import pickle
 import random
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -52,11 +53,30 @@ def nonfinite_weights(weights: Mapping[str, torch.Tensor]) -> list[str]:
             if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())]
 
 
+META_UNHASHED = ("model", "optimizer", "rng", "collection", "aux", "model_sha256", "meta_sha256")
+"""Checkpoint entries ``meta_digest`` leaves out: the weights (``model_sha256`` covers them), training state that
+only a resume reads, and the hashes themselves."""
+
+
+def meta_digest(state: Mapping[str, Any]) -> str:
+    """The hex sha256 of a checkpoint's other entries (config, counters, provenance, error model, ...): each entry
+    not in ``META_UNHASHED`` that is plain JSON, serialised with sorted keys (``meta_sha256``)."""
+    h = hashlib.sha256()
+    for key in sorted(k for k in state if isinstance(k, str) and k not in META_UNHASHED):
+        try:
+            text = json.dumps(state[key], sort_keys=True, allow_nan=True)
+        except (TypeError, ValueError):
+            continue  # tensors and other non-JSON values: not metadata
+        h.update(f"{key}={text}\n".encode())
+    return h.hexdigest()
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """Write ``state`` to ``path`` atomically (unique temporary + fsync + ``os.replace``, ``mapless.atomic``), its
-    ``model`` weights' content hash added as ``model_sha256``."""
+    ``model`` weights' content hash added as ``model_sha256`` and the other entries' as ``meta_sha256``."""
     if isinstance(state.get("model"), Mapping):
         state = {**state, "model_sha256": weights_digest(state["model"])}
+    state = {**state, "meta_sha256": meta_digest(state)}
     with atomic_file(path, "wb") as f:
         torch.save(state, f)
 
@@ -101,6 +121,10 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     missing = [key for key in required if key not in state]
     if missing:
         raise error(f"{path}: {kind} checkpoint lacks {', '.join(missing)}")
+    stored_meta = state.get("meta_sha256")
+    if stored_meta is not None and stored_meta != meta_digest(state):
+        raise error(f"{path}: its config or other entries do not match the content hash written with them: the file "
+                    "is damaged")
     if "model" in state:
         check_weights(state, path, kind, error)
     if "config" in state and not isinstance(state["config"], Mapping):
@@ -259,7 +283,10 @@ def load_weights(model: torch.nn.Module, weights: Mapping[str, torch.Tensor], pa
     try:
         model.load_state_dict(weights)
     except RuntimeError as err:
-        raise error(f"{path}: weights do not fit the config's {what}: {str(err).splitlines()[0]}") from err
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0] if lines else type(err).__name__
+        detail = detail if len(detail) <= 300 else detail[:297] + "..."
+        raise error(f"{path}: weights do not fit the config's {what}: {detail}") from err
 
 
 def load_optimizer(optimizer: torch.optim.Optimizer, state: Mapping[str, Any], path: str | Path,

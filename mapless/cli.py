@@ -224,6 +224,9 @@ def _episodes(args: argparse.Namespace, config: Config) -> tuple[list, str, str 
     if args.episodes_file:
         episodes = load_episodes(args.episodes_file, limit=args.episodes,
                                  allow_outside_scenes_dir=args.allow_outside_scenes_dir, progress=True)
+        if args.episodes is not None and len(episodes) < args.episodes:
+            warnings.warn(f"{args.episodes_file}: holds {len(episodes)} episodes, fewer than --episodes "
+                          f"{args.episodes}; running all {len(episodes)}", stacklevel=2)
         return episodes, str(args.episodes_file), None
     count = args.episodes if args.episodes is not None else 200
     episodes = generate_split_episodes(args.split, count, config, family=args.family, seed=args.episode_seed)
@@ -245,9 +248,16 @@ def _check_output(path: str | Path | None, inputs: dict[str, Any] | None = None)
 
 
 def _figures_next_to(json_path: str | None, figures: str | None) -> str | None:
+    """``--figures``, else a folder beside a JSON written to a regular file (none beside stdout, a device or a
+    FIFO: ``--json /dev/null`` makes no ``/dev/null_figures``)."""
     if figures:
         return figures
-    return str(Path(json_path).with_suffix("")) + "_figures" if json_path and json_path != "-" else None
+    if not json_path or json_path == "-":
+        return None
+    path = Path(json_path)
+    if path.exists() and not path.is_file():
+        return None
+    return str(path.with_suffix("")) + "_figures"
 
 
 def _print_json(value: Any) -> None:
@@ -453,6 +463,29 @@ def cmd_vo_eval(args: argparse.Namespace) -> int:
     if args.json and args.json != "-":
         _write_keeping(result, args.json)
     _print_json(result)
+    return 0
+
+
+def cmd_vo_error_model(args: argparse.Namespace) -> int:
+    from mapless.eval.vo_eval import measure_error_model
+    from mapless.vo.error_model import describe
+
+    _check_output(args.out, {"checkpoint": args.checkpoint})
+    model = measure_error_model(args.checkpoint, args.data, args.out, split=args.split, max_pairs=args.pairs,
+                                progress=True)
+    print(f"mapless vo error-model: {args.checkpoint} + its error model on {model['measured_on']['pairs']} "
+          f"{args.split} pairs -> {args.out}", file=sys.stderr)
+    _print_json({"out": str(args.out), "error_model": model, "sd_cm_cm_crad": describe(model)})
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from mapless.info import checkpoint_info
+
+    from mapless.plain import json_safe
+
+    infos = [checkpoint_info(path) for path in args.checkpoints]
+    print(json.dumps(json_safe(infos[0] if len(infos) == 1 else infos), indent=1))
     return 0
 
 
@@ -838,6 +871,16 @@ COMMANDS = [
         arg("--seed", type=non_negative_int, default=0, help="seed of drift episodes (generation and env resets)"),
         arg("--figures", default=None, help="folder for drift plots (default: next to --json)"),
     ], cmd_vo_eval),
+    Command(("info",), "what a VO or policy checkpoint is: network, training, provenance, error model (JSON)", [
+        arg("checkpoints", nargs="+", help="checkpoint files"),
+    ], cmd_info),
+    Command(("vo", "error-model"), "measure a VO checkpoint's error model on collected pairs; write a copy with it", [
+        arg("checkpoint", help="VO checkpoint"),
+        arg("--data", default="outputs/vo_data", help="dataset root (default: outputs/vo_data)"),
+        arg("--split", default="val", choices=SPLITS, help="split (default: val; not the VO's training pairs)"),
+        arg("--pairs", type=positive_int, default=None, help="the first this many pairs, whole shards (default: all)"),
+        arg("--out", required=True, help="the copy of the checkpoint holding the error model"),
+    ], cmd_vo_error_model),
     Command(("bench", "sim"), "raw render FPS, env steps/s, 2-process vector env steps/s", [
         arg("--json", action="store_true", help="print every run as one JSON object (default: the medians)"),
         arg("--presets", default="cpu,paper", help="comma-separated presets (default: cpu,paper)"),

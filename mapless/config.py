@@ -697,18 +697,6 @@ class OdometryConfig:
     """A collision stops a MOVE_FORWARD anywhere between 0 and forward_m: this sd along the heading is added in
     quadrature to the action-mean prior's (the actuation noise alone does not expect it) and to the gate of the
     fused odometry (the learned VO's covariance, which holds its errors on collisions, stays its MAP prior)."""
-    learned_covariance: tuple[tuple[float, ...], ...] = (
-        (0.000231, 9.56e-06, 5.16e-05, 9.56e-06, 0.000153, -2.19e-06, 5.16e-05, -2.19e-06, 4.26e-05),
-        (0.000439, -4.33e-05, 0.000167, -4.33e-05, 0.000138, -4.25e-05, 0.000167, -4.25e-05, 0.000129),
-        (0.000431, 3.87e-05, 0.000138, 3.87e-05, 0.000156, 3.46e-05, 0.000138, 3.46e-05, 0.000131),
-    )
-    """Error second moment E[e e^T] of the learned VO with TTA (the shipped cpu checkpoint) over (dx, dz, dyaw),
-    m^2 / m rad / rad^2, per VO action (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT), each 3x3 row-major: the fused
-    odometry's prior covariance. Measured on 3,000 train pairs collected with seed 1 (train houses, pairs the VO
-    did not train on: ``mapless vo collect --split train --pairs 3000 --seed 1``) as the ``second_moment`` of
-    ``mapless.eval.vo_eval.evaluate_odometries(..., ('learned',), tta=True)``; sds 1.5 / 1.2 cm / 0.65 crad forward,
-    2.1 / 1.2 cm / 1.1 crad per turn (the refining VO; the de-rotating one before it: 2.0 / 1.6 / 0.95 and 2.9 /
-    1.5 / 1.6)."""
 
     def __post_init__(self) -> None:
         if self.calibration_layout not in (None, "v0.1.7", "80x80x5"):
@@ -722,8 +710,6 @@ class OdometryConfig:
         if min(self.edge_fraction, self.point_sd_m, self.max_plane_rms_sigmas, self.huber_sigmas,
                self.gate_sigmas, self.collision_sd_m) <= 0 or not 0 < self.max_normal_y < 1:
             raise ValueError("odometry thresholds, sds and scales must be > 0 and max_normal_y in (0, 1)")
-        if len(self.learned_covariance) != 3 or any(len(c) != 9 for c in self.learned_covariance):
-            raise ValueError("odometry learned_covariance needs 3 actions x 9 values (3x3 row-major)")
 
 
 @dataclass(frozen=True)
@@ -796,13 +782,22 @@ def get_preset(name: str) -> Config:
         raise MaplessError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}") from None
 
 
+REMOVED_FIELDS = {("odometry", "learned_covariance"): "a VO's error model is now its checkpoint's 'error_model'"}
+"""Config fields removed since checkpoints were written with them: ``upgrade_config_dict`` drops them (the value
+lives elsewhere now, as each entry says), so those checkpoints load and resume as they are."""
+
 RENAMED_VALUES = {("policy", "encoder"): {"small": "tiny"}}
 """Config values renamed since mapless 0.1 (the policy's ResNet-tiny was called 'small'): ``upgrade_config_dict``
 maps them, so checkpoints written before load and resume as they are."""
 
 
 def upgrade_config_dict(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` (a ``Config.to_dict()`` read from a file) with ``RENAMED_VALUES`` mapped to today's, in place."""
+    """``data`` (a ``Config.to_dict()`` read from a file) with ``RENAMED_VALUES`` mapped to today's and
+    ``REMOVED_FIELDS`` dropped, in place."""
+    for section, name in REMOVED_FIELDS:
+        part = data.get(section)
+        if isinstance(part, dict):
+            part.pop(name, None)
     for (section, name), renames in RENAMED_VALUES.items():
         part = data.get(section)
         if isinstance(part, dict) and isinstance(part.get(name), str) and part[name] in renames:

@@ -4,6 +4,7 @@ string; a learning rate that blows the loss up. Each case through ``mapless.cli.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import pytest
@@ -31,6 +32,7 @@ def _broken(kind: str, how: str) -> dict:
     """The shipped checkpoint broken as ``how`` says, written without a content hash (as another tool, or a damaged
     run, might write it) except for 'edited', which keeps the hash of the weights it changes."""
     state = _state(kind)
+    state.pop("meta_sha256", None)
     if how != "edited":
         state.pop("model_sha256")
     model = dict(state["model"])
@@ -105,6 +107,39 @@ def test_a_flipped_byte_in_the_weights_is_caught_by_the_content_hash(kind, tmp_p
     with pytest.raises(error, match="do not match the content hash"):
         load(bad)
     load(good)  # the intact copy loads
+
+
+@pytest.mark.parametrize("kind", ["policy", "vo"])
+def test_a_flipped_byte_in_the_config_is_caught_by_the_metadata_hash(kind, tmp_path):
+    """A bit flipped in the pickled config (``odometry.huber_sigmas`` 1.5 -> 0.0059) once loaded silently: the
+    weights' hash does not cover it, ``meta_sha256`` does."""
+    import struct
+
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, _state(kind))
+    value = torch.load(good, weights_only=True)["config"]["odometry"]["huber_sigmas"]
+    raw = bytearray(good.read_bytes())
+    at = bytes(raw).find(b"G" + struct.pack(">d", value))  # pickle's BINFLOAT opcode and the double
+    assert at > 0
+    raw[at + 1] ^= 0x01  # the exponent's top byte: a very different value
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(bytes(raw))
+    load = load_policy_checkpoint if kind == "policy" else load_vo_checkpoint
+    error = PolicyCheckpointError if kind == "policy" else CheckpointError
+    with pytest.raises(error, match="config or other entries do not match the content hash"):
+        load(bad)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a VO without an error model warns; not this test's concern
+        load(good)
+
+
+def test_weights_that_do_not_fit_name_the_tensor(tmp_path):
+    state = _state("policy")
+    name = next(iter(state["model"]))
+    state["model"][name] = state["model"][name][..., :1].clone()
+    save_checkpoint(tmp_path / "shape.pt", state)
+    with pytest.raises(PolicyCheckpointError, match=f"size mismatch for {name}"):
+        load_policy_checkpoint(tmp_path / "shape.pt")
 
 
 def test_shipped_checkpoints_carry_their_content_hash():

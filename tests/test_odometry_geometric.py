@@ -268,8 +268,8 @@ def test_odometry_config_round_trips_and_validates():
     saved = {key: value for key, value in CPU.to_dict().items() if key != "odometry"}
     assert config_from_dict(saved) == CPU
     assert config_differences(saved, CPU.to_dict(), resume_ignores()) == []
-    for bad in ({"normal_window": 4}, {"min_correspondence_m": 0.5}, {"learned_covariance": ((1.0,),) * 3},
-                {"calibration_layout": "80x100x4"}, {"gate_sigmas": 0.0}):
+    for bad in ({"normal_window": 4}, {"min_correspondence_m": 0.5}, {"calibration_layout": "80x100x4"},
+                {"gate_sigmas": 0.0}):
         with pytest.raises(ValueError):
             replace(CPU.odometry, **bad)
 

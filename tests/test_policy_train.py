@@ -189,7 +189,16 @@ def test_tiny_stages_run_resume_and_refuse_bad_checkpoints(tiny_episodes, tmp_pa
     kinds = [json.loads(line)["event"] for line in (tmp_path / "ppo" / "log.jsonl").read_text().splitlines()]
     assert kinds.count("resume") == 1
 
+    bc_state, ppo_state = (read_policy_checkpoint(tmp_path / d / "last.pt") for d in ("bc", "ppo"))
+    stages = ppo_state["provenance"]["stages"]  # the init's stages, then its own
+    assert [s["kind"] for s in stages] == ["policy bc", "policy ppo"] and stages[0] == bc_state["provenance"][
+        "stages"][0]
+    assert stages[1]["init"] == {"file": "last.pt", "model_sha256": bc_state["model_sha256"]}
+    assert stages[1]["steps"] == ppo_state["env_steps"] and stages[1]["data"]["episodes"] == len(tiny_episodes)
+    assert str(tmp_path) not in json.dumps(ppo_state["provenance"])
+
     small = export_weights(tmp_path / "ppo" / "last.pt", tmp_path / "ship.pt")
+    assert read_policy_checkpoint(small)["provenance"] == ppo_state["provenance"]
     model, config = load_policy_checkpoint(small)
     assert config.name == "tiny" and small.stat().st_size < (tmp_path / "ppo" / "last.pt").stat().st_size
     half = export_weights(tmp_path / "ppo" / "last.pt", tmp_path / "ship16.pt", fp16=True)

@@ -194,7 +194,9 @@ def test_best_checkpoint_is_the_argmin_of_the_validation_loss(tmp_path):
     offsets = [3.0, 1.0, 2.0, 0.5, 4.0, 5.0]  # val loss about offset^2 / 4: lowest after epoch 3, not the last
     samples = _pairs(8, seed=4)
     config = replace(FAST, vo_train=replace(FAST.vo_train, patience=10))
-    summary = train(config, _pairs(16, seed=3), _ShiftingVal(samples, offsets), tmp_path, epochs=6, progress=False)
+    # after the 6 validations, the error models of best.pt and last.pt take 4 passes (with and without TTA)
+    summary = train(config, _pairs(16, seed=3), _ShiftingVal(samples, offsets + [1.0] * 4), tmp_path, epochs=6,
+                    progress=False)
     losses = [e["loss"] for e in _val_events(tmp_path)]
     assert len(losses) == 6 and int(np.argmin(losses)) == 3 == summary["best_epoch"]
     assert summary["best_val_loss"] == min(losses)
@@ -396,7 +398,14 @@ def test_init_starts_from_another_checkpoint_and_is_recorded(tmp_path):
     summary = train(office, _pairs(16, seed=11), val_data, tmp_path / "b", epochs=1, progress=False,
                     init=tmp_path / "a" / "last.pt", max_steps=1)
     state = read_checkpoint(tmp_path / "b" / "last.pt")
-    assert summary["step"] == 1 and state["init"] == str(tmp_path / "a" / "last.pt") and state["train_pairs"] == 16
+    assert summary["step"] == 1 and state["init"] == "last.pt" and state["train_pairs"] == 16  # a name, not a path
+    first_state = read_checkpoint(tmp_path / "a" / "last.pt")
+    stages = state["provenance"]["stages"]
+    assert [s["kind"] for s in stages] == ["vo train", "vo train"] and stages[-1]["steps"] == 1
+    assert stages[-1]["init"] == {"file": "last.pt", "model_sha256": first_state["model_sha256"]}
+    assert stages[0] == first_state["provenance"]["stages"][0] and stages[0]["init"] is None
+    assert stages[-1]["data"]["families"] == ["office"] and stages[-1]["data"]["pairs"] == 16
+    assert str(tmp_path) not in json.dumps(state["provenance"])  # no path of this machine
     assert state["init_families"] == list(FAST.vo_data.families) == ["apartment"]
     assert list(state["config"]["vo_data"]["families"]) == ["office"] and read_checkpoint(tmp_path / "a" / "last.pt")[
         "init_families"] is None

@@ -6,7 +6,7 @@ Errors per action group ('forward', 'left', 'right', 'total'): ``translation_cm`
 + |dz err|), ``rotation_crad`` = mean of 100 |dyaw err| (``mapless.vo.metrics.evaluate_vo``), ``count``; the
 odometry sections also give ``over_15cm`` (fraction of pairs whose translation error exceeds 15 cm),
 ``mean_error`` and ``second_moment`` (E[e e^T] over (dx, dz, dyaw), row-major: the covariance a prior centred on
-the estimate should carry; on train pairs, the learned VO's is ``OdometryConfig.learned_covariance``), the count of
+the estimate should carry; the learned VO's, measured on val pairs, is its checkpoint's ``error_model``), the count of
 each estimate status (ICP, or which fallback) and the median milliseconds of the ICP part per pair.
 """
 
@@ -192,6 +192,37 @@ def evaluate_vo_checkpoint(
             for name, drift in result["drift"].items():
                 plot_drift(drift, Path(figures_dir) / f"vo_drift_{name}.png")
     return result
+
+
+def measure_error_model(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str = "val",
+                        max_pairs: int | None = None, progress: bool = False) -> dict[str, Any]:
+    """Measure a VO checkpoint's error model (``mapless.vo.error_model``) on the collected pairs ``data/split``
+    (the first ``max_pairs``, whole shards), with and without TTA, and write a copy of the checkpoint holding it as
+    ``error_model`` to ``out`` (atomically; the weights unchanged). Returns the error model."""
+    from mapless.checkpoint import save_checkpoint
+    from mapless.vo import error_model
+    from mapless.vo.model import read_vo_checkpoint
+
+    state = read_vo_checkpoint(checkpoint)
+    model, config = _quiet_load(checkpoint)
+    pairs = PairShardDataset(data, split, config=config, shuffle_buffer=1, max_pairs=max_pairs)
+    plain = evaluate_vo(model, pairs, progress=progress)
+    ensembled = evaluate_vo(model, pairs, tta=True, progress=progress)
+    manifest = load_manifest(Path(data) / split)
+    measured_on = {"split": split, "pairs": plain["count"], "families": list(config.vo_data.families),
+                   "data_seed": manifest.get("seed"), "step": state.get("step"), "by": "mapless vo error-model"}
+    state["error_model"] = error_model.from_metrics(plain, ensembled, measured_on)
+    save_checkpoint(Path(out), state)
+    return state["error_model"]
+
+
+def _quiet_load(checkpoint: str | Path) -> tuple[Any, Config]:
+    """``load_vo_checkpoint`` without its missing-error-model warning (the caller is measuring one)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_vo_checkpoint(checkpoint)
 
 
 def _odometry(name: str, model: Any, config: Config, tta: bool, calibration: DepthCalibration) -> Any:

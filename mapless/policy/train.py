@@ -63,6 +63,8 @@ from mapless.checkpoint import (
 from mapless.config import Config
 from mapless.distributed import DistInfo, mean_over_ranks, setup_distributed
 from mapless.plain import json_safe
+from mapless.provenance import init_reference, provenance, stages_of
+from mapless.provenance import stage as provenance_stage
 from mapless.policy.auxiliary import AuxiliaryHeads
 from mapless.policy.goal import GoalTracker
 from mapless.policy.model import (
@@ -370,6 +372,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, fp16: bool = False) 
                  "policy", PolicyCheckpointError)
     small = {k: state[k] for k in CHECKPOINT_KEYS}
     small.update(format=CHECKPOINT_FORMAT, history=state.get("history", []))
+    if "provenance" in state:
+        small["provenance"] = state["provenance"]
     return save_weights_only(out, small, fp16)
 
 
@@ -435,6 +439,8 @@ class _PolicyRun:
     """The resumed checkpoint's ``collection`` entry (None when starting, or for checkpoints written before it)."""
     env_offset: int = 0
     """The episode rotation the envs were built with (``shard_episodes``), kept in the checkpoint."""
+    provenance_stages: tuple[list[dict[str, Any]], dict[str, Any]] | None = None
+    """(earlier stages, this run's stage) of the checkpoints' ``provenance`` (``mapless.provenance``)."""
 
     def save(self, collection: dict[str, Any] | None = None) -> None:
         """Checkpoint this moment to ``last_path`` (rank 0 writes; every rank takes part in the gathers).
@@ -447,6 +453,8 @@ class _PolicyRun:
                 "seed": self.config.policy_train.seed}
         if self.aux is not None:
             ckpt["aux"] = self.aux.state_dict()
+        if self.provenance_stages is not None:
+            ckpt["provenance"] = provenance(*self.provenance_stages, self.env_steps)
         if collection is not None:
             ranks: list[Any] = [collection]
             if world > 1:
@@ -507,9 +515,29 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     run_log = RunLog(out_dir, append=state is not None, purge_step=update, enabled=info.is_main,
                      purge_key="update")
     saved = state.get("collection") if state is not None else None
-    return _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
-                      env_steps, aux=aux, ddp_aux=ddp_aux,
-                      saved_collection=saved if isinstance(saved, dict) else None), state is not None
+    run = _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
+                     env_steps, aux=aux, ddp_aux=ddp_aux, saved_collection=saved if isinstance(saved, dict) else None)
+    run.provenance_stages = (stages_of(state)[:-1], stages_of(state)[-1]) if stages_of(state) else (
+        stages_of(init_state) if state is None else [], {"pending": {"init": init_reference(init, init_state)}})
+    return run, state is not None
+
+
+def _stage_record(run: _PolicyRun, episodes: list[Episode], digest: str) -> None:
+    """Complete this run's provenance stage once its training episodes are known (a resumed run keeps its own)."""
+    earlier, current = run.provenance_stages
+    if "pending" not in current:
+        return
+    tc, config = run.config.policy_train, run.config
+    options = {"lr": tc.lr if run.stage == "ppo" else tc.il_lr, "linear_lr_decay": tc.linear_lr_decay,
+               "terminal_reward": config.task.terminal_reward_measure, "expert": stage_expert(tc, run.stage),
+               "teacher": tc.teacher, "teacher_coef": tc.teacher_coef, "teacher_anneal_steps": tc.teacher_anneal_steps,
+               "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef, "goal_noise_fraction": tc.goal_noise_fraction,
+               "blind": tc.blind, "num_envs": tc.num_envs, "world_size": run.info.world_size}
+    data = {"split": "train", "episodes": len(episodes), "scenes": len({e.scene_id for e in episodes}),
+            "episodes_sha256": digest}
+    record = provenance_stage(f"policy {run.stage}", preset=config.name, seed=tc.seed, data=data,
+                              init=current["pending"]["init"], options=options)
+    run.provenance_stages = (earlier, record)
 
 
 def build_aux_heads(config: Config) -> AuxiliaryHeads | None:
@@ -572,8 +600,30 @@ def episodes_digest(episodes: list[Episode]) -> str:
     return digest.hexdigest()
 
 
-def _resumable_collection(run: _PolicyRun, digest: str) -> tuple[dict[str, Any] | None, str | None]:
-    """This rank's saved collection state when the checkpoint has one for this run's envs, else (None, why)."""
+def _start_collection(run: _PolicyRun, envs: VectorPointNavEnv, digest: str, resumed: bool,
+                      ) -> tuple[Collector, deque[tuple[Rollout, torch.Tensor]], deque[dict[str, Any]]]:
+    """The collector, imitation buffer and recent episodes: where the checkpoint left them (bit for bit), or fresh
+    (a new run, or a checkpoint without the state, resumed on fresh episodes past those already seen)."""
+    tc = run.config.policy_train
+    collector = Collector(envs, run.model, run.config, run.info.device, run.generator)
+    buffer: deque[tuple[Rollout, torch.Tensor]] = deque(maxlen=tc.il_buffer_rollouts)
+    recent: deque[dict[str, Any]] = deque(maxlen=100)
+    saved, why_not = _resumable_collection(run, digest, resumed)
+    if saved is not None:
+        _restore_collection(saved, collector, buffer, recent)
+    else:
+        if resumed:
+            run.run_log.event("inexact_resume", update=run.update, reason=why_not)
+        collector.reset(seed=tc.seed + 1000 * run.info.rank + 7919 * run.update)
+    return collector, buffer, recent
+
+
+def _resumable_collection(run: _PolicyRun, digest: str, resumed: bool = True,
+                          ) -> tuple[dict[str, Any] | None, str | None]:
+    """This rank's saved collection state when the run resumes a checkpoint holding one for its envs, else
+    (None, why)."""
+    if not resumed:
+        return None, None
     saved, tc = run.saved_collection, run.config.policy_train
     if saved is None:
         return None, "the checkpoint holds no environment state (written by an older version)"
@@ -689,18 +739,9 @@ def train_policy(
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
         check_oracle_scenes(config, stage, episodes, scenes_dir, scene_cache)
-        digest = episodes_digest(episodes)
-        saved, why_not = _resumable_collection(run, digest) if resumed else (None, None)
-        envs = _make_envs(run, episodes, scenes_dir, scene_cache, saved)
-        collector = Collector(envs, run.model, config, info.device, run.generator)
-        buffer: deque[tuple[Rollout, torch.Tensor]] = deque(maxlen=tc.il_buffer_rollouts)
-        recent: deque[dict[str, Any]] = deque(maxlen=100)
-        if saved is not None:  # bit for bit: the envs, goals and recurrent state where the checkpoint left them
-            _restore_collection(saved, collector, buffer, recent)
-        else:
-            if resumed:  # the old behaviour: fresh episodes, past the ones already seen
-                run.run_log.event("inexact_resume", update=run.update, reason=why_not)
-            collector.reset(seed=tc.seed + 1000 * info.rank + 7919 * run.update)
+        _stage_record(run, episodes, digest := episodes_digest(episodes))
+        envs = _make_envs(run, episodes, scenes_dir, scene_cache, _resumable_collection(run, digest, resumed)[0])
+        collector, buffer, recent = _start_collection(run, envs, digest, resumed)
         store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None
         bar = tqdm(total=budget, initial=min(run.env_steps, budget), unit="step", file=sys.stderr,
                    disable=not (progress and info.is_main), desc=f"policy {stage}", dynamic_ncols=True)

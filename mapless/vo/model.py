@@ -33,6 +33,7 @@ radians), the convention of ``mapless/geometry.py`` (x right, y up, z backward, 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -47,6 +48,7 @@ from mapless.actions import MOVE_FORWARD, TURN_RIGHT
 from mapless.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, load_weights
 from mapless.config import CameraConfig, Config, MotionConfig, VOModelConfig, upgrade_config_dict
 from mapless.geometry import pitch_rotation, pixel_rays, yaw_rotation
+from mapless.vo.error_model import CONSERVATIVE_ERROR_MODEL, stored_error_model
 from mapless.nets.resnet import NormLayer, ResNet, build_resnet, compression_head, feature_size
 
 EGOMOTION_DIM = 4
@@ -247,6 +249,9 @@ class VOModel(nn.Module):
                  camera: CameraConfig | None = None, motion: MotionConfig | None = None) -> None:
         super().__init__()
         self.config = config
+        self.error_model: dict[str, Any] | None = None
+        """The error model of the checkpoint this VO was loaded from (``mapless.vo.error_model``; set by
+        ``load_vo_checkpoint``), None for a fresh network."""
         self.camera = camera
         if (config.derotate or config.compensate_forward or config.refine) and (camera is None or motion is None):
             which = "refine" if config.refine else "derotate" if config.derotate else "compensate_forward"
@@ -435,9 +440,16 @@ def read_vo_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
     """The VO model (eval mode, on ``device``) and the full Config of a VO checkpoint (``last.pt``, ``best.pt`` or
-    a shipped weights-only copy)."""
+    a shipped weights-only copy). The model's ``error_model`` is the checkpoint's; one without gets
+    ``mapless.vo.error_model.CONSERVATIVE_ERROR_MODEL`` and a warning naming the file."""
     state = read_vo_checkpoint(path)
     config = checkpoint_config(state, path)
     model = VOModel.from_config(config)
     load_weights(model, state["model"], path, "VO model")
+    model.error_model = stored_error_model(state, path)
+    if model.error_model is None:
+        warnings.warn(f"{path}: this VO checkpoint stores no error model; the fused odometry weighs it with a "
+                      "conservative default (5 cm, 5 cm, 5 crad per step). Measure its own with 'mapless vo "
+                      "error-model'", stacklevel=2)
+        model.error_model = dict(CONSERVATIVE_ERROR_MODEL)
     return model.to(device).eval(), config

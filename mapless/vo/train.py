@@ -80,6 +80,8 @@ from mapless.plain import config_differences, json_safe
 from mapless.run_control import RunLog, StopRequest
 from mapless.vo.augment import PairBatch, random_augment
 from mapless.vo.batching import collate_pairs, epoch_batches, is_map_style, split_pair
+from mapless.provenance import init_reference, provenance, stage, stages_of
+from mapless.vo import error_model
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import CHECKPOINT_FORMAT, VOModel, read_vo_checkpoint, vo_action
 
@@ -194,7 +196,10 @@ class _Run:
     last_path: Path
     best_path: Path
     extra: dict[str, Any]
-    """Checkpoint entries fixed for the run: train_pairs, init, init_families."""
+    """Further checkpoint entries: train_pairs, init, init_families (fixed for the run) and error_model (the last
+    validation's, ``mapless.vo.error_model``)."""
+    provenance_stages: tuple[list[dict[str, Any]], dict[str, Any]] = ([], {})
+    """(earlier stages, this run's stage) of the checkpoints' ``provenance`` (``mapless.provenance``)."""
 
     def snapshot(self) -> dict[str, Any]:
         """The checkpoint of this moment; a collective under DDP (every rank's RNG states go to rank 0)."""
@@ -204,7 +209,8 @@ class _Run:
                 "best_val_loss": p.best_val_loss, "best_epoch": p.best_epoch,
                 "epochs_since_best": p.epochs_since_best, "stopped_early": p.stopped_early, "history": p.history,
                 "rng": all_rng_states(self.info.world_size, {"augment": self.aug_rng}),
-                "world_size": self.info.world_size, "seed": self.config.vo_train.seed, **self.extra}
+                "world_size": self.info.world_size, "seed": self.config.vo_train.seed, **self.extra,
+                "provenance": provenance(*self.provenance_stages, p.step)}
 
     def save(self, *paths: Path) -> None:
         """Write this moment's checkpoint to ``paths`` (rank 0 only; every rank takes part in the snapshot)."""
@@ -265,8 +271,10 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
                      if init_state is not None else None)
     extra = {"train_pairs": getattr(train_data, "total_pairs", None)
              or (len(train_data) if is_map_style(train_data) else None),
-             "init": (state.get("init") if state is not None else None) or (str(init) if init is not None else None),
-             "init_families": init_families}
+             "init": (state.get("init") if state is not None else None) or (Path(init).name if init is not None
+                                                                             else None),
+             "init_families": init_families,
+             "error_model": state.get("error_model") if state is not None else None}
     ddp_model = (DistributedDataParallel(model, device_ids=[info.device.index] if info.device.type == "cuda" else None)
                  if info.world_size > 1 else model)
     # Logs (rank 0 only): JSON lines appended on resume; TensorBoard drops events past the resumed step.
@@ -275,10 +283,29 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     run_log = RunLog(out_dir, append=state is not None, purge_step=progress.step, enabled=info.is_main,
                      purge_key="step")
     run = _Run(config, info, model, ddp_model, optimizer, aug_rng, progress, run_log, StopRequest(), last_path,
-               best_path, extra)
+               best_path, extra, _provenance_stages(config, train_data, state, init, init_state, extra))
     event = {"event": "resume" if state is not None else "start", "exact": state is None or pending_rng is not None,
              **lr_change}
     return run, pending_rng, event
+
+
+def _provenance_stages(config: Config, train_data: Any, state: dict[str, Any] | None, init: str | Path | None,
+                       init_state: dict[str, Any] | None,
+                       extra: dict[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """(earlier stages, this run's stage): a resumed run keeps its checkpoint's; a new one takes its init's stages
+    and describes itself (data: families, split, pairs and the collection's seed)."""
+    saved = stages_of(state)
+    if saved:
+        return saved[:-1], saved[-1]
+    manifest = getattr(train_data, "manifest", None)
+    data = {"families": list(config.vo_data.families), "split": "train", "pairs": extra["train_pairs"],
+            "collection_seed": manifest.get("seed") if isinstance(manifest, dict) else None}
+    vo = config.vo
+    options = {"lr": config.vo_train.lr, "epochs": config.vo_train.epochs, "encoder": vo.encoder,
+               "derotate": vo.derotate, "refine": vo.refine, "bf16": config.vo_train.bf16}
+    current = stage("vo train", preset=config.name, seed=config.vo_train.seed, data=data,
+                    init=init_reference(init, init_state), options=options)
+    return stages_of(init_state) if state is None else [], current
 
 
 def cpu_has_native_bf16() -> bool:
@@ -363,6 +390,38 @@ def _train_epoch(run: _Run, train_data: Any, max_steps: int | None, bar: tqdm,
     return False, signalled, n_batches
 
 
+def _measured_on(run: _Run, metrics: Mapping[str, Any]) -> dict[str, Any]:
+    return {"split": "val", "pairs": metrics["count"], "families": list(run.config.vo_data.families),
+            "step": run.progress.step, "by": "vo train"}
+
+
+def _complete_error_models(run: _Run, val_data: Any) -> None:
+    """Once training ends: ``best.pt`` and ``last.pt`` get the error model of their own weights, measured on the val
+    pairs with and without TTA (a validation without ``val_tta`` measured only the latter, and ``best.pt`` holds
+    the model of its epoch, not the last one). Rank 0 alone, on every val pair (the files are its own)."""
+    if not run.info.is_main:
+        return
+    tc = run.config.vo_train
+    kwargs = {"batch_size": tc.batch_size, "num_workers": tc.num_workers, "rotation_weight": tc.rotation_weight,
+              "distributed": False}
+    for path in (run.best_path, run.last_path):
+        if not path.exists():
+            continue
+        state = read_vo_checkpoint(path)
+        stored = state.get("error_model")
+        if stored is not None and stored.get("tta") is not None:
+            continue
+        model = VOModel.from_config(run.config).to(run.info.device)
+        load_weights(model, state["model"], path, "VO model")
+        plain = evaluate_vo(model, val_data, tta=False, **kwargs)
+        ensembled = evaluate_vo(model, val_data, tta=True, **kwargs)
+        measured = {**_measured_on(run, plain), "step": state["step"]}
+        state["error_model"] = error_model.from_metrics(plain, ensembled, measured)
+        save_checkpoint(path, state)
+    if run.last_path.exists():
+        run.extra["error_model"] = read_vo_checkpoint(run.last_path).get("error_model")
+
+
 def _validate_epoch(run: _Run, val_data: Any) -> None:
     """Validate the finished epoch, keep the best checkpoint, count towards early stopping, checkpoint."""
     tc, p = run.config.vo_train, run.progress
@@ -377,6 +436,7 @@ def _validate_epoch(run: _Run, val_data: Any) -> None:
         p.epochs_since_best += 1
     p.stopped_early = p.epochs_since_best >= tc.patience
     p.history.append({"epoch": p.epoch, "step": p.step, "val": metrics, "best": improved})
+    run.extra["error_model"] = error_model.from_metrics(metrics, metrics.get("tta"), _measured_on(run, metrics))
     run.run_log.event("val", step=p.step, epoch=p.epoch, best=improved, best_epoch=p.best_epoch, **metrics)
     for tag, value in _scalars("val", metrics):
         run.run_log.scalar(tag, value, p.step)
@@ -446,6 +506,8 @@ def train(
                 break  # mid-epoch; max_steps on an epoch's last batch still validates that epoch
             _validate_epoch(run, val_data)
         bar.close()
+        if not interrupted and (p.epoch >= tc.epochs or p.stopped_early):
+            _complete_error_models(run, val_data)
         summary = {
             "step": p.step, "epochs_completed": p.epoch, "best_epoch": p.best_epoch,
             "best_val_loss": p.best_val_loss if math.isfinite(p.best_val_loss) else None,
