@@ -745,16 +745,19 @@ PAPER = Config()
 CPU = Config(
     name="cpu",
     camera=CameraConfig(width=160, height=90),
-    vo=VOModelConfig(encoder="resnet18", input_height=90, input_width=160),
+    vo=VOModelConfig(encoder="resnet18", input_height=90, input_width=160, derotate=True),
     vo_data=VODataConfig(pairs_per_shard=1000),
+    task=TaskConfig(terminal_reward_measure="spl"),
     policy=PolicyModelConfig(encoder="tiny", base_planes=8, resize_shortest_edge=64, center_crop=None, avg_pool=1,
                              hidden_size=256, rnn_hidden=256),
     policy_train=PolicyTrainConfig(num_envs=6, envs_per_worker=3, rollout_steps=64, num_mini_batches=2,
                                    il_epochs=1, il_buffer_rollouts=2, torch_threads=1, update_threads=2),
 )
-"""Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size (VO: half-width
-ResNet-18 on the frames at camera size; policy: depth at 113x64, the whole 16:9 frame, a ResNet-tiny and
-LSTM 2x256)."""
+"""Laptop scale, 16:9 at 160x90: everything here is measured and shipped at this size, with the shipped checkpoints'
+configs (VO: half-width ResNet-18 on the frames at camera size, turns de-rotated; policy: depth at 113x64, the whole
+16:9 frame, a ResNet-tiny and LSTM 2x256, trained to the SPL terminal reward). The shipped VO adds a refining pass
+(``vo.refine``), a second training stage over a first one's checkpoint: ``vo train --refine --init FIRST``
+(``scripts/reproduce.py``)."""
 
 TINY = Config(
     name="tiny",

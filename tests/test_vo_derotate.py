@@ -18,8 +18,10 @@ from mapless.vo.augment import flip
 from mapless.vo.model import VOModel, derotation_grids, forward_offset
 
 CAMERA = CPU.camera
-DEROTATING = replace(CPU, vo=replace(CPU.vo, derotate=True))
-COMPENSATING = replace(CPU, vo=replace(CPU.vo, compensate_forward=True))
+PLAIN_VO = replace(CPU.vo, derotate=False)
+"""The cpu VO without de-rotation (the preset's, like the shipped VO's, de-rotates turns)."""
+DEROTATING = replace(CPU, vo=replace(PLAIN_VO, derotate=True))
+COMPENSATING = replace(CPU, vo=replace(PLAIN_VO, compensate_forward=True))
 
 
 def test_grids_match_analytic_rays_without_pitch():
@@ -87,7 +89,7 @@ def test_forward_rows_untouched_and_flip_equivariant():
     derotated_mirror = model.derotate(torch.cat([mirrored.frames_t, mirrored.frames_t1], 1), mirrored.action - 1)
     torch.testing.assert_close(derotated_mirror, out.flip(-1), rtol=0, atol=1e-4)  # float32 grids
     with torch.no_grad():
-        plain = VOModel(CPU.vo).eval()
+        plain = VOModel(PLAIN_VO).eval()
         plain.load_state_dict(model.state_dict())
         torch.testing.assert_close(model(pair[action == 0], action[action == 0]),
                                    plain(pair[action == 0], action[action == 0]))
@@ -97,8 +99,9 @@ def test_forward_rows_untouched_and_flip_equivariant():
 def test_state_dict_config_and_errors():
     """The warp is not saved (plain and derotating checkpoints share their weights); the config round-trips;
     a derotating model without the camera is one clear error, as is a missing action."""
-    assert VOModel.from_config(DEROTATING).state_dict().keys() == VOModel(CPU.vo).state_dict().keys()
-    assert config_from_dict(DEROTATING.to_dict()).vo.derotate and not config_from_dict(CPU.to_dict()).vo.derotate
+    assert VOModel.from_config(DEROTATING).state_dict().keys() == VOModel(PLAIN_VO).state_dict().keys()
+    plain = replace(CPU, vo=PLAIN_VO)
+    assert config_from_dict(DEROTATING.to_dict()).vo.derotate and not config_from_dict(plain.to_dict()).vo.derotate
     with pytest.raises(ValueError, match="needs the camera and motion"):
         VOModel(DEROTATING.vo)
     model = VOModel(DEROTATING.vo, camera=CAMERA, motion=MotionConfig(turn_deg=15.0))
@@ -116,7 +119,7 @@ def test_forward_offset_and_grid_against_analytic_rays():
     np.testing.assert_allclose(forward_offset(-20.0, 0.25), [0.0, -0.25 * math.sin(a), -0.25 * math.cos(a)],
                                atol=1e-12)
     camera = replace(CAMERA, pitch_deg=0.0)
-    config = replace(CPU.vo, compensate_forward=True)
+    config = replace(PLAIN_VO, compensate_forward=True)
     model = VOModel(config, camera=camera, motion=CPU.motion)
     h, w = config.input_height, config.input_width
     depth_m = 2.0
@@ -184,8 +187,8 @@ def test_turn_rows_untouched_by_compensation_and_flip_equivariant():
     mirrored = flip(pair[:, :4], pair[:, 4:], action + 1)
     compensated_mirror = model.compensate(torch.cat([mirrored.frames_t, mirrored.frames_t1], 1), mirrored.action - 1)
     torch.testing.assert_close(compensated_mirror, out.flip(-1), rtol=0, atol=1e-4)
-    both = VOModel.from_config(replace(CPU, vo=replace(CPU.vo, derotate=True, compensate_forward=True))).eval()
-    assert both.state_dict().keys() == VOModel(CPU.vo).state_dict().keys()
+    both = VOModel.from_config(replace(CPU, vo=replace(PLAIN_VO, derotate=True, compensate_forward=True))).eval()
+    assert both.state_dict().keys() == VOModel(PLAIN_VO).state_dict().keys()
     with torch.no_grad():
         both.load_state_dict(model.state_dict())
         derotating = VOModel.from_config(DEROTATING).eval()

@@ -44,7 +44,7 @@ def test_every_variant_gives_b_by_4(encoder, modalities, embedding, fc_layers):
 
 def test_preset_models_and_compression_rule():
     assert VOModel(TINY.vo).encoder.out_channels == 64
-    cpu = VOModel(CPU.vo)
+    cpu = VOModel.from_config(CPU)  # the cpu VO de-rotates turns: it needs the camera
     assert cpu.feature_hw == (3, 5)
     assert cpu.compression[0].out_channels == round(2048 / 15)  # habitat's rule: 137 channels, 2055 features
     assert cpu.fc[0].in_features == 2055 + 16
