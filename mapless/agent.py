@@ -30,6 +30,8 @@ import torch
 
 from mapless.config import Config
 from mapless.errors import MaplessError
+from mapless.names import AGENT_KINDS
+from mapless.names import ODOMETRIES as ODOMETRY_KINDS
 from mapless.geometry import compose
 from mapless.odometry.calibration import DepthCalibration
 from mapless.odometry.geometric import FusedOdometry, GeometricOdometry
@@ -37,10 +39,10 @@ from mapless.odometry.ground_truth import TrueOdometry
 from mapless.odometry.interface import Odometry
 from mapless.odometry.learned import LearnedOdometry
 from mapless.policy.goal import GoalTracker
-from mapless.policy.model import PolicyNet, load_policy_checkpoint, preprocess, read_policy_checkpoint
+from mapless.policy.model import PolicyNet, policy_from_state, preprocess, read_policy_checkpoint
 from mapless.task.env import PointNavEnv
 from mapless.task.oracles import HeuristicPlanner, ShortestPathFollower
-from mapless.vo.model import load_vo_checkpoint, read_vo_checkpoint
+from mapless.vo.model import read_vo_checkpoint, vo_from_state
 
 
 class PolicyAgent:
@@ -108,11 +110,11 @@ class PolicyAgent:
         return self.prev_action
 
 
-AGENTS = ("oracle", "planner", "gt-policy", "vo")
+AGENTS = AGENT_KINDS
 """What ``build_agent`` builds: the shortest-path follower and the paper's heuristic planner (both on the true
 state), the trained policy with ground-truth egomotion, and the policy localized by an odometry (no GPS+Compass)."""
 
-ODOMETRIES = ("learned", "geometric", "fused")
+ODOMETRIES = ODOMETRY_KINDS
 """Odometries of the ``vo`` agent: the paper's learned VO, calibrated depth ICP alone, and ICP fused with the VO."""
 
 
@@ -124,22 +126,24 @@ def same_camera(path: str | Path, trained: Config, config: Config) -> None:
                            f"{config.camera.height}); pass --preset {trained.name}")
 
 
-def describe_policy(path: str | Path) -> dict[str, Any]:
-    """What a result records of a policy checkpoint (for reports)."""
-    state = read_policy_checkpoint(path)
+def describe_policy(path: str | Path, state: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a result records of a policy checkpoint (for reports); ``state``: the checkpoint already read."""
+    state = read_policy_checkpoint(path) if state is None else state
     return {"checkpoint": str(path), "stage": state["stage"], "env_steps": state["env_steps"],
             "encoder": state["config"]["policy"]["encoder"], "seed": state["config"]["policy_train"]["seed"]}
 
 
-def describe_vo(path: str | Path, tta: bool) -> dict[str, Any]:
-    """What a result records of a VO checkpoint: the Table 1 / Table 2 row attributes."""
-    state = read_vo_checkpoint(path)
+def describe_vo(path: str | Path, tta: bool, state: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a result records of a VO checkpoint: the Table 1 / Table 2 row attributes and what its error model was
+    measured on; ``state``: the checkpoint already read."""
+    state = read_vo_checkpoint(path) if state is None else state
     vo, vo_train, vo_data = (state["config"].get(k, {}) for k in ("vo", "vo_train", "vo_data"))
     return {"checkpoint": str(path), "encoder": vo.get("encoder"), "modalities": vo.get("modalities"),
             "embedding": vo.get("embedding"), "fc_layers": vo.get("fc_layers"), "flip_p": vo_train.get("flip_p"),
             "swap_p": vo_train.get("swap_p"), "tta": tta, "train_pairs": state.get("train_pairs"),
             "families": list(vo_data.get("families", [])), "init": state.get("init"),
-            "init_families": state.get("init_families"), "seed": vo_train.get("seed"), "step": state.get("step")}
+            "init_families": state.get("init_families"), "seed": vo_train.get("seed"), "step": state.get("step"),
+            "error_model": (state.get("error_model") or {}).get("measured_on")}
 
 
 class AgentSpec:
@@ -160,19 +164,25 @@ class AgentSpec:
         self.kind, self.config, self.tta, self.deterministic, self.seed = kind, config, tta, deterministic, seed
         self.policy_checkpoint, self.vo_checkpoint = policy_checkpoint, vo_checkpoint
         self.policy = self.vo = self.calibration = None
+        self.policy_info: dict[str, Any] | None = None
+        self.vo_info: dict[str, Any] | None = None
         self.odometry = None if kind != "vo" else odometry or ("fused" if vo_checkpoint else "geometric")
         if self.odometry is not None and self.odometry not in ODOMETRIES:
             raise MaplessError(f"unknown odometry {self.odometry!r}; expected one of {', '.join(ODOMETRIES)}")
         if kind in ("gt-policy", "vo"):
             if not policy_checkpoint:
                 raise MaplessError(f"agent {kind} needs a policy checkpoint (--policy-checkpoint)")
-            self.policy, trained = load_policy_checkpoint(policy_checkpoint)
+            state = read_policy_checkpoint(policy_checkpoint)
+            self.policy, trained = policy_from_state(state, policy_checkpoint)
+            self.policy_info = describe_policy(policy_checkpoint, state)
             same_camera(policy_checkpoint, trained, config)
         if self.odometry in ("learned", "fused"):
             if not vo_checkpoint:
                 raise MaplessError(f"odometry {self.odometry} needs a VO checkpoint (--vo-checkpoint); "
                                    "--odometry geometric needs none")
-            self.vo, trained = load_vo_checkpoint(vo_checkpoint)
+            state = read_vo_checkpoint(vo_checkpoint)
+            self.vo, trained = vo_from_state(state, vo_checkpoint)
+            self.vo_info = describe_vo(vo_checkpoint, tta, state)
             same_camera(vo_checkpoint, trained, config)
         if self.odometry in ("geometric", "fused"):
             self.calibration = DepthCalibration.from_spec(config.odometry.calibration, config.sensor_noise,
@@ -213,8 +223,8 @@ class AgentSpec:
                         "beyond_paper": self.odometry != "learned"}
         return {"checkpoints": {"policy": None if self.policy_checkpoint is None else str(self.policy_checkpoint),
                                 "vo": None if self.vo_checkpoint is None else str(self.vo_checkpoint)},
-                "policy": describe_policy(self.policy_checkpoint) if self.policy is not None else None,
-                "vo": describe_vo(self.vo_checkpoint, self.tta) if self.vo is not None else None,
+                "policy": self.policy_info if self.policy is not None else None,
+                "vo": self.vo_info if self.vo is not None else None,
                 "odometry": odometry}
 
 

@@ -16,6 +16,7 @@ import json
 import pickle
 import random
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -98,11 +99,30 @@ def check_weights(state: Mapping[str, Any], path: str | Path, kind: str,
         raise error(f"{path}: its weights do not match the content hash written with them: the file is damaged")
 
 
+@dataclass(frozen=True)
+class CheckpointKind:
+    """What a kind of checkpoint is: its name in messages ('VO', 'policy'), its ``format`` entry, the entries every
+    one has, and the error its reader raises (``mapless.vo.model.VO_CHECKPOINT``,
+    ``mapless.policy.model.POLICY_CHECKPOINT``)."""
+
+    name: str
+    format: str
+    keys: tuple[str, ...]
+    error: type[CheckpointError] = CheckpointError
+
+
+def read_checkpoint(path: str | Path, kind: CheckpointKind) -> dict[str, Any]:
+    """The one checkpoint reader: ``load_checkpoint`` for ``kind``, the stored config upgraded to today's names
+    (``mapless.config.upgrade_config_dict``, once, here)."""
+    return load_checkpoint(path, kind.format, kind.keys, kind.name, kind.error)
+
+
 def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: str,
                     error: type[CheckpointError] = CheckpointError) -> dict[str, Any]:
     """The state dict at ``path``, loaded on CPU with ``weights_only=True``; raises ``error`` naming the file when it
-    cannot be read, holds pickled code, is corrupt or truncated, is not of format ``fmt`` or lacks ``required``
-    keys. ``kind`` names the checkpoint in messages ('VO', 'policy')."""
+    cannot be read, holds pickled code, is corrupt or truncated, is not of format ``fmt``, lacks ``required``
+    keys, fails a content hash or holds a config an upgrade cannot read; its config is upgraded to today's names
+    (``mapless.config.upgrade_config_dict``). ``kind`` names the checkpoint in messages ('VO', 'policy')."""
     path = Path(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -129,15 +149,20 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
         check_weights(state, path, kind, error)
     if "config" in state and not isinstance(state["config"], Mapping):
         raise error(f"{path}: its 'config' entry is a {type(state['config']).__name__}, not a config dict")
+    if isinstance(state.get("config"), dict):
+        try:
+            upgrade_config_dict(state["config"])
+        except ValueError as err:
+            raise error(f"{path}: {err}") from err
     return state
 
 
 def checkpoint_config(state: Mapping[str, Any], path: str | Path,
                       error: type[CheckpointError] = CheckpointError) -> Config:
-    """The ``Config`` a checkpoint records (values renamed since older versions upgraded); ``error`` names the
-    file when the stored config is invalid."""
+    """The ``Config`` a checkpoint's state records (read by ``read_checkpoint``, which upgraded it); ``error`` names
+    the file when the stored config is invalid."""
     try:
-        return config_from_dict(upgrade_config_dict(dict(state["config"])), source=str(path))
+        return config_from_dict(dict(state["config"]), source=str(path))
     except (TypeError, ValueError, AttributeError) as err:
         raise error(f"{path}: its config is invalid: {err}") from err
 

@@ -9,6 +9,7 @@ status 2. Results go to stdout or the named files; progress bars and logs go to 
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import math
 import os
@@ -21,12 +22,21 @@ from pathlib import Path
 from typing import Any
 
 from mapless import __version__
-from mapless.config import PRESETS, SPLITS, Config, get_preset
+from mapless.config import PRESETS, Config, EpisodeGenConfig, get_preset
 from mapless.errors import MaplessError
-from mapless.names import AUX_TASKS, TEACHERS, check_aux_tasks
+from mapless.names import (
+    AGENT_KINDS,
+    AUX_TASKS,
+    COMPRESSIONS,
+    FAMILIES,
+    ODOMETRIES,
+    SPLITS,
+    STAGES,
+    TEACHERS,
+    TERMINAL_REWARDS,
+    check_aux_tasks,
+)
 
-FAMILIES = ("apartment", "office")
-"""Procedural house families (``mapless.scenes.procedural.FAMILIES``; repeated here so ``--help`` imports nothing)."""
 
 DESCRIPTION = ("Realistic PointGoal navigation without a map (Partsey et al., CVPR 2022) on one CPU: an embedded "
                "PointNav-v2 simulator, visual odometry, a DD-PPO policy and their evaluation.")
@@ -145,7 +155,7 @@ def arg(*flags: str, **kwargs: Any) -> Arg:
 def config_arg(flag: str, field: str, help: str, **kwargs: Any) -> Arg:
     """A flag that overrides config field ``field`` ('vo_train.lr') of the preset (or of a checkpoint's config);
     unset, the config keeps its value."""
-    if kwargs.get("action") not in ("store_const", "store_true"):
+    if kwargs.get("action") not in ("store_const", "store_true", argparse.BooleanOptionalAction):
         kwargs.setdefault("metavar", field.split(".")[-1].upper())
     return arg(flag, dest=f"config:{field}", default=None, help=help, **kwargs)
 
@@ -166,9 +176,13 @@ def apply_overrides(config: Config, args: argparse.Namespace) -> Config:
 PRESET = arg("--preset", default="cpu", choices=tuple(PRESETS), help="scale: tiny | cpu | paper (default: cpu)")
 SPLIT = arg("--split", default="test", choices=SPLITS, help="procedural split (default: test)")
 FAMILY = arg("--family", default="apartment", choices=FAMILIES, help="procedural house family (default: apartment)")
+PER_HOUSE = EpisodeGenConfig.episodes_per_scene
 EPISODES = [
     SPLIT, FAMILY,
-    arg("--episodes", type=positive_int, default=None, help="number of episodes (default: 200, or all of the file)"),
+    arg("--episodes", type=positive_int, default=None,
+        help=f"how many episodes: the split's first N in seed order, {PER_HOUSE} per house, so ceil(N/{PER_HOUSE}) "
+             f"houses (--episodes 20: the first 2 houses, not one episode in each of 20; default: 200, the first "
+             f"{math.ceil(200 / PER_HOUSE)} houses); with --episodes-file, its first N (default: all)"),
     arg("--episodes-file", default=None, help="Habitat PointNav .json.gz instead of a procedural split"),
     arg("--scenes-dir", default=None, help="root that mesh scene ids in the episodes file are relative to"),
     arg("--allow-outside-scenes-dir", action="store_true",
@@ -186,7 +200,7 @@ SCENE_CACHE = [
              "$MAPLESS_SCENE_CACHE, else ~/.cache/mapless/scenes)"),
     arg("--no-scene-cache", action="store_true", help="prepare every scene anew, writing nothing to the cache"),
 ]
-ODOMETRY = arg("--odometry", default=None, choices=("learned", "geometric", "fused"),
+ODOMETRY = arg("--odometry", default=None, choices=ODOMETRIES,
                help="--agent vo: how it localizes: 'learned' (the paper's VO), 'geometric' (calibrated depth ICP, no "
                     "training), 'fused' (ICP started from and regularised by the VO; beyond the paper). Default: fused "
                     "with --vo-checkpoint, geometric without")
@@ -304,8 +318,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
                      tta=args.tta, odometry=args.odometry, depth_calibration=args.depth_calibration,
                      deterministic=not args.sample, seed=args.seed)
     episodes, source, family = _episodes(args, config)
+    figures_dir = _figures_next_to(args.json, args.figures)
     result = evaluate_agent(spec, episodes, source=source, family=family, scenes_dir=args.scenes_dir,
-                            seed=args.seed, figures_dir=_figures_next_to(args.json, args.figures))
+                            seed=args.seed, figures_dir=figures_dir)
+    # After the run: an input error found while the envs start stays the only line (see the module docstring).
+    print(f"mapless eval: ran {_taken(episodes, source, args, config.episodes.episodes_per_scene)}", file=sys.stderr)
     if args.json and args.json != "-":
         _write_keeping(result.to_dict(), args.json)
         print(result.summary(), file=sys.stderr)
@@ -314,13 +331,32 @@ def cmd_eval(args: argparse.Namespace) -> int:
     failures = result.write_figures()  # after the result: a figure that fails cannot lose it
     for failure in failures:
         print(f"mapless: error: {failure}", file=sys.stderr)
-    if args.json and args.json != "-":
-        figures = f" and {len(result.figures) - len(failures)} figures in {Path(result.figures[0]).parent}" \
-            if result.figures else ""
-        print(f"mapless eval: wrote {args.json}{figures}", file=sys.stderr)
+    json_to = f"wrote the result JSON {args.json}" if args.json and args.json != "-" else \
+        "printed the result JSON on stdout"
+    if figures_dir is None:
+        figures = "figures skipped (none beside stdout or a device: pass --figures DIR)"
+    else:
+        figures = f"{len(result.figures) - len(failures)} figures in {figures_dir}"
+        figures += f" ({len(failures)} failed, see above)" if failures else ""
+    print(f"mapless eval: {json_to}; {figures}", file=sys.stderr)
     if failures:
         return 2
     return 0
+
+
+def _taken(episodes: list, source: str, args: argparse.Namespace, per_house: int) -> str:
+    """Which episodes ``eval`` runs, in words: the first N of the split (``generate_split_episodes``: ``per_house``
+    in each house in seed order) or of the file."""
+    houses = list(dict.fromkeys(e.scene_id for e in episodes))
+    n, h = len(episodes), len(houses)
+    if args.episodes_file:
+        return (f"{n} episodes of {source} ({'its first ' + str(n) if args.episodes else 'all'}; {h} "
+                f"scene{'s' if h > 1 else ''})")
+    last = sum(e.scene_id == houses[-1] for e in episodes)
+    where = houses[0] if h == 1 else f"{houses[0]} ... {houses[-1]}"
+    short = "" if last == per_house else f", {last} of its {per_house}" if h == 1 else f", the last with {last}"
+    return (f"{n} episodes of {source}: the first {n} in seed order, {per_house} per house, so {h} "
+            f"house{'s' if h > 1 else ''} ({where}){short}")
 
 
 def _write_keeping(value: dict[str, Any], path: str) -> None:
@@ -344,14 +380,11 @@ def _write_keeping(value: dict[str, Any], path: str) -> None:
                            f"{fallback}") from err
 
 
-SHIPPED = {"vo": "vo_cpu.pt", "policy": "policy_cpu.pt"}
-"""Checkpoints shipped in ``mapless/checkpoints/`` (trained at the cpu preset) that ``mapless demo`` uses."""
-
-
 def shipped_checkpoint(kind: str) -> Path | None:
-    """The shipped checkpoint of ``kind`` ('vo' or 'policy'), or None if this install has none."""
-    path = Path(__file__).resolve().parent / "checkpoints" / SHIPPED[kind]
-    return path if path.is_file() else None
+    """``mapless.checkpoints.shipped_path``: the shipped checkpoint of ``kind``, or None if this install has none."""
+    from mapless.checkpoints import shipped_path
+
+    return shipped_path(kind)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -360,15 +393,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     config = _config(args)
     _set_threads(1)
-    vo_path, policy_path = args.vo_checkpoint, args.policy_checkpoint
-    why = "no trained checkpoints in this install (mapless/checkpoints/)"
-    if vo_path is None and policy_path is None and shipped_checkpoint("vo") and shipped_checkpoint("policy"):
-        if config.name == "cpu":
-            vo_path, policy_path = shipped_checkpoint("vo"), shipped_checkpoint("policy")
-        else:
-            why = f"the shipped checkpoints are for preset 'cpu', not {config.name!r}"
-    elif (vo_path is None) != (policy_path is None):
-        raise MaplessError("mapless demo needs both --vo-checkpoint and --policy-checkpoint, or neither")
+    from mapless.checkpoints import demo_checkpoints
+
+    vo_path, policy_path, why = demo_checkpoints(config.name, args.vo_checkpoint, args.policy_checkpoint)
     if vo_path is not None:
         spec = AgentSpec("vo", config, policy_checkpoint=policy_path, vo_checkpoint=vo_path, tta=True,
                          odometry=args.odometry)
@@ -683,7 +710,7 @@ TRAIN_COMMON = [PRESET, arg("--restart", action="store_true", help="ignore an ex
 
 COMMANDS = [
     Command(("demo",), "the VO agent (shipped checkpoints) on test houses: result JSON, maps and a GIF", [
-        PRESET, arg("--odometry", default="fused", choices=("learned", "geometric", "fused"),
+        PRESET, arg("--odometry", default="fused", choices=ODOMETRIES,
                     help="how the agent localizes (default: fused; learned = the paper's agent)"),
         arg("--houses", "--episodes", dest="houses", type=demo_houses, default=8,
             help=f"test houses to run, one episode each (default: 8, at most {MAX_DEMO_HOUSES})"),
@@ -694,7 +721,7 @@ COMMANDS = [
     ], cmd_demo),
     Command(("eval",), "evaluate an agent on an episode set", [
         PRESET, *EPISODES,
-        arg("--agent", required=True, choices=("oracle", "planner", "gt-policy", "vo"),
+        arg("--agent", required=True, choices=AGENT_KINDS,
             help="oracle: shortest-path follower; planner: the paper's heuristic planner (both GT); gt-policy: a "
                  "trained policy with ground-truth egomotion; vo: the policy with VO egomotion"),
         arg("--policy-checkpoint", "--checkpoint", dest="policy_checkpoint", default=None,
@@ -712,7 +739,7 @@ COMMANDS = [
     ], cmd_eval),
     Command(("policy", "train"), "bc / dagger / ppo stage of the policy (resumable, torchrun-able)", [
         *TRAIN_COMMON,
-        arg("--stage", required=True, choices=("bc", "dagger", "ppo")),
+        arg("--stage", required=True, choices=STAGES),
         arg("--out", required=True, help="folder of this stage's last.pt, log.jsonl, tb/"),
         arg("--init", default=None, help="start from this policy checkpoint's weights (a previous stage)"),
         arg("--steps", type=positive_int, default=None, help="env steps of the stage (default: the preset's)"),
@@ -731,7 +758,7 @@ COMMANDS = [
                    type=unit_float),
         config_arg("--terminal-reward", "task.terminal_reward_measure",
                    "terminal reward 2.5 x Success (default) or 2.5 x SPL (the paper's last stage)",
-                   choices=("success", "spl")),
+                   choices=TERMINAL_REWARDS),
         config_arg("--linear-lr-decay", "policy_train.linear_lr_decay",
                    "ppo: decay the lr linearly to 0 over the stage (habitat's use_linear_lr_decay); also switches "
                    "it on when resuming a run", action="store_const", const=True),
@@ -812,7 +839,7 @@ COMMANDS = [
                    type=family_list),
         REDWOOD_TABLE,
         config_arg("--compression", "vo_data.compression", "gzip shard members losslessly: depth (default, 108 KB "
-                   "a cpu pair), all (RGB too, 101 KB), none (148 KB)", choices=("none", "depth", "all")),
+                   "a cpu pair), all (RGB too, 101 KB), none (148 KB)", choices=COMPRESSIONS),
         arg("--seed", type=non_negative_int, default=0, help="collection seed (default: 0)"), *SCENE_CACHE,
     ], cmd_vo_collect),
     Command(("vo", "train"), "train the VO model on collected pairs (resumes from OUT/last.pt)", [
@@ -837,10 +864,8 @@ COMMANDS = [
         config_arg("--workers", "vo_train.num_workers", "DataLoader worker processes (default: the preset's; 0 = "
                    "in this process)", type=non_negative_int),
         config_arg("--derotate", "vo.derotate", "de-rotate frame t+1 of turn pairs by the commanded yaw before the "
-                   "encoder (beyond the paper; may differ from --init's)", action="store_const", const=True),
-        config_arg("--compensate-forward", "vo.compensate_forward", "re-project frame t of forward pairs into frame "
-                   "t+1's view by the commanded step through its depth (beyond the paper; may differ from --init's)",
-                   action="store_const", const=True),
+                   "encoder (beyond the paper; on in the cpu preset, as in the shipped VO; may differ from --init's)",
+                   action=argparse.BooleanOptionalAction),
         config_arg("--refine", "vo.refine", "add a refining pass: re-project frame t by a frozen first pass's "
                    "estimate (--init's network) and estimate the motion left (beyond the paper)",
                    action="store_const", const=True),
@@ -852,7 +877,7 @@ COMMANDS = [
             VO_EXPORT, cmd_vo_export),
     Command(("vo", "eval"), "per-action translation / rotation error of a VO checkpoint (and the odometries)", [
         arg("--checkpoint", default=None, help="VO checkpoint (required unless --odometry geometric)"),
-        arg("--odometry", default=None, choices=("learned", "geometric", "fused"),
+        arg("--odometry", default=None, choices=ODOMETRIES,
             help="also evaluate 'geometric' (ICP), or 'fused' (geometric and fused sections) on the same pairs"),
         CALIBRATION,
         arg("--redwood-table", default=None, metavar="PATH",
@@ -924,7 +949,26 @@ COMMANDS = [
 
 
 class _Parser(argparse.ArgumentParser):
-    """Argument errors as one line, like every other input error."""
+    """Argument errors as one line, like every other input error; an unrecognized option is reported by its
+    subcommand with the closest of that subcommand's options ('did you mean --max-updates?')."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.commands: dict[str, tuple[argparse.ArgumentParser, list[str]]] = {}
+        """Each subcommand's parser and option strings by its name ('vo train'), filled by ``build_parser``."""
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> argparse.Namespace:
+        """argparse's, but unrecognized arguments are the subcommand's error, naming its closest options."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            parser, options = self.commands.get(getattr(parsed, "command", ""), (self, []))
+            unknown = [extra.split("=", 1)[0] for extra in extras if extra.startswith("-")]
+            hints = [(name, " or ".join(close)) for name in unknown
+                     if (close := difflib.get_close_matches(name, options))]
+            said = [close if len(unknown) == 1 else f"{close} (for {name})" for name, close in hints]
+            hint = f"; did you mean {', '.join(said)}?" if said else ""
+            parser.error(f"unrecognized arguments: {' '.join(extras)}{hint}")
+        return parsed
 
     def error(self, message: str) -> None:
         command = self.prog.removeprefix("mapless").strip()
@@ -952,6 +996,8 @@ def build_parser() -> argparse.ArgumentParser:
         for flags, kwargs in command.args:
             p.add_argument(*flags, **kwargs)
         p.set_defaults(run=command.run, command=" ".join(command.words))
+        parser.commands[" ".join(command.words)] = (p, [f for flags, _ in command.args for f in flags
+                                                        if f.startswith("-")])
     return parser
 
 

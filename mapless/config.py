@@ -17,10 +17,7 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any
 
 from mapless.errors import MaplessError
-from mapless.names import TEACHERS, check_aux_tasks
-
-SPLITS = ("train", "val", "test")
-"""Scene splits of the procedural house families (disjoint seed ranges, see ``HouseConfig``)."""
+from mapless.names import COMPRESSIONS, FAMILIES, SPLITS, TEACHERS, TERMINAL_REWARDS, check_aux_tasks
 
 
 @dataclass(frozen=True)
@@ -177,7 +174,7 @@ class TaskConfig:
     """'success' gives success_reward * Success; 'spl' gives success_reward * SPL (the paper's last stage)."""
 
     def __post_init__(self) -> None:
-        if self.terminal_reward_measure not in ("success", "spl"):
+        if self.terminal_reward_measure not in TERMINAL_REWARDS:
             raise ValueError(f"unknown terminal_reward_measure {self.terminal_reward_measure!r}")
 
 
@@ -273,19 +270,14 @@ class VOModelConfig:
     derotate: bool = False
     """De-rotate frame t+1 of a turn pair by the turn's commanded yaw (``MotionConfig.turn_deg``) before the
     encoder, so a turn pair differs only by its actuation noise, as a forward pair does (a depth-free homography
-    of the camera's pure rotation; ``mapless.vo.model.derotation_grids``). Not in the paper, so off in the presets
-    (``vo train --derotate`` turns it on; the shipped cpu VO checkpoint was trained with it, and a checkpoint's own
-    config decides when it is loaded): without it the early fusion must match content shifted by 30 deg of a 70 deg
+    of the camera's pure rotation; ``mapless.vo.model.derotation_grids``). Not in the paper: on in the cpu preset
+    (the shipped VO's), off in the others (``vo train --derotate`` turns it on; a checkpoint's own config decides
+    when it is loaded): without it the early fusion must match content shifted by 30 deg of a 70 deg
     view. Changes no weight, so a plain checkpoint can seed a derotating fine-tune (``vo train --init``)."""
-    compensate_forward: bool = False
-    """Re-project frame t of a forward pair into frame t+1's view by the commanded ``MotionConfig.forward_m``
-    through frame t+1's depth before the encoder (``mapless.vo.model.VOModel.compensate``), so a forward pair, too,
-    differs only by its actuation noise (and occlusions). Needs a depth channel. Not in the paper, off in the
-    presets (``vo train --compensate-forward``); changes no weight, like ``derotate``."""
     refine: bool = False
     """A second, refining pass (``mapless.vo.model.VOModel``, beyond the paper; off in the presets, ``vo train
     --refine``): a frozen copy of this network without ``refine`` (``VOModel.base``, with this config's
-    ``derotate`` / ``compensate_forward``) estimates the step, frame t is re-projected into the view of the camera
+    ``derotate``) estimates the step, frame t is re-projected into the view of the camera
     at that estimate through frame t+1's depth (``VOModel.warp``), and this network estimates the small motion
     left between the aligned frames, composed onto the first estimate. Needs a depth channel. A plain checkpoint
     seeds both passes (``vo train --init``), the refining head's last layer zeroed so training starts from the
@@ -314,8 +306,6 @@ class VOModelConfig:
             raise ValueError(f"VO dropout {self.dropout} outside [0, 1)")
         if self.compression_channels is not None and self.compression_channels < 1:
             raise ValueError(f"VO compression_channels={self.compression_channels} must be >= 1 or None")
-        if self.compensate_forward and self.modalities == "rgb":
-            raise ValueError("VO compensate_forward needs depth (modalities 'rgbd' or 'depth'), got 'rgb'")
         if self.refine and self.modalities == "rgb":
             raise ValueError("VO refine needs depth (modalities 'rgbd' or 'depth'), got 'rgb'")
         if not (self.refine_noise_m >= 0.0 and self.refine_noise_rad >= 0.0):
@@ -424,11 +414,11 @@ class VODataConfig:
             raise ValueError("VO data pairs_per_shard, train_scenes, val_scenes and episodes_per_house must be >= 1")
         if self.oracle not in ("planner", "follower"):
             raise ValueError(f"unknown VO data oracle {self.oracle!r}; expected 'planner' or 'follower'")
-        if not self.families or any(f not in ("apartment", "office") for f in self.families):
-            raise ValueError(f"VO data families {self.families!r} must be a non-empty subset of apartment, office")
+        if not self.families or any(f not in FAMILIES for f in self.families):
+            raise ValueError(f"VO data families {self.families!r} must be a non-empty subset of {', '.join(FAMILIES)}")
         if self.depth_encoding not in ("uint16", "float32"):
             raise ValueError(f"unknown VO data depth_encoding {self.depth_encoding!r}; expected 'uint16' or 'float32'")
-        if self.compression not in ("none", "depth", "all"):
+        if self.compression not in COMPRESSIONS:
             raise ValueError(f"unknown VO data compression {self.compression!r}; expected 'none', 'depth' or 'all'")
 
     def fraction(self, split: str) -> float:
@@ -785,9 +775,15 @@ def get_preset(name: str) -> Config:
         raise MaplessError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}") from None
 
 
-REMOVED_FIELDS = {("odometry", "learned_covariance"): "a VO's error model is now its checkpoint's 'error_model'"}
-"""Config fields removed since checkpoints were written with them: ``upgrade_config_dict`` drops them (the value
-lives elsewhere now, as each entry says), so those checkpoints load and resume as they are."""
+_ANY = object()
+
+REMOVED_FIELDS: dict[tuple[str, str], tuple[Any, str]] = {
+    ("odometry", "learned_covariance"): (_ANY, "a VO's error model is now its checkpoint's 'error_model'"),
+    ("vo", "compensate_forward"): (False, "forward compensation was measured, not kept, and removed"),
+}
+"""Config fields removed since checkpoints were written with them, each with the value a checkpoint must hold for
+it to mean the same today (``_ANY``: its value lives elsewhere now) and why: ``upgrade_config_dict`` drops them, so
+those checkpoints load and resume as they are, and refuses one that used the removed feature."""
 
 RENAMED_VALUES = {("policy", "encoder"): {"small": "tiny"}}
 """Config values renamed since mapless 0.1 (the policy's ResNet-tiny was called 'small'): ``upgrade_config_dict``
@@ -797,10 +793,13 @@ maps them, so checkpoints written before load and resume as they are."""
 def upgrade_config_dict(data: dict[str, Any]) -> dict[str, Any]:
     """``data`` (a ``Config.to_dict()`` read from a file) with ``RENAMED_VALUES`` mapped to today's and
     ``REMOVED_FIELDS`` dropped, in place."""
-    for section, name in REMOVED_FIELDS:
+    for (section, name), (required, why) in REMOVED_FIELDS.items():
         part = data.get(section)
-        if isinstance(part, dict):
-            part.pop(name, None)
+        if isinstance(part, dict) and name in part:
+            value = part.pop(name)
+            if required is not _ANY and value != required:
+                raise ValueError(f"{section}.{name}={value!r}: {why}; this mapless cannot run it (an earlier version "
+                                 "can)")
     for (section, name), renames in RENAMED_VALUES.items():
         part = data.get(section)
         if isinstance(part, dict) and isinstance(part.get(name), str) and part[name] in renames:

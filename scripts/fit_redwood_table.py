@@ -2,7 +2,7 @@
 
     python scripts/fit_redwood_table.py --table /path/to/redwood-depth-dist-model.npy
 
-Writes only the fitted parameters (``mapless/sim/data/redwood_fit.npz``: Legendre coefficients and the valid-region
+Writes only the fitted parameters (``mapless/data/redwood_fit.npz``: Legendre coefficients and the valid-region
 boxes), never the official values, and prints one JSON object with the fit's errors against the official table.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapless.sim.redwood_table import (
+from mapless.devices import (
     evaluate_redwood_model,
     fit_redwood_model,
     load_redwood_table,
@@ -23,7 +23,7 @@ from mapless.sim.redwood_table import (
 )
 
 DEFAULT_TABLE = "/work/shared/data/redwood-depth-dist-model.npy"
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mapless" / "sim" / "data" / "redwood_fit.npz"
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mapless" / "data" / "redwood_fit.npz"
 
 
 def main(argv: list[str] | None = None) -> int:

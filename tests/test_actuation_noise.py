@@ -11,12 +11,8 @@ from scipy import stats
 
 from mapless.config import ActuationNoiseConfig, MotionConfig
 from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
-from mapless.sim.actuation_noise import (
-    PYROBOT_NOISE_MODELS,
-    noiseless_egomotion,
-    sample_egomotion,
-    sample_truncated_normal,
-)
+from mapless.devices import PYROBOT_NOISE_MODELS, noiseless_egomotion
+from mapless.sim.actuation_noise import sample_egomotion, sample_truncated_normal
 
 N_STEPS = 20_000
 MOTION = MotionConfig()

@@ -8,13 +8,15 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import trimesh
 
 from mapless import __version__
-from mapless.cli import apply_overrides, build_parser, main
+from mapless.cli import _taken, apply_overrides, build_parser, main
 from mapless.config import TINY
+from mapless.eval.figures import describe_map_key, gif_map_key
 from mapless.eval.runner import METRICS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -79,15 +81,50 @@ def test_eval_planner_writes_result_json_and_figures(tmp_path, capsys):
     for fig in result["figures"]:
         assert Path(fig).read_bytes()[:8] == PNG_MAGIC
     assert any(Path(f).name == "success_vs_distance.png" for f in result["figures"])
-    assert "planner on 2 episodes" in capsys.readouterr().err  # the human summary goes to stderr
+    err = capsys.readouterr().err
+    assert "planner on 2 episodes" in err  # the human summary goes to stderr
+    assert ("mapless eval: ran 2 episodes of procedural apartment test: the first 2 in seed order, 10 per house, so 1 "
+            "house (procedural/apartment/1100000), 2 of its 10\n") in err
+    assert f"mapless eval: wrote the result JSON {out}; 3 figures in {tmp_path / 'r_figures'}\n" in err
 
 
 def test_eval_json_to_stdout_is_one_object(capsys):
     assert main(["eval", "--agent", "oracle", "--preset", "tiny", "--episodes", "1"]) == 0
-    out = capsys.readouterr().out
-    result = strict_json(out)  # one object and nothing else on stdout
+    captured = capsys.readouterr()
+    result = strict_json(captured.out)  # one object and nothing else on stdout
     assert result["agent"] == "oracle" and result["num_episodes"] == 1
     assert EPISODE_KEYS <= set(result["episodes"][0])
+    assert "mapless eval: printed the result JSON on stdout; figures skipped (" in captured.err
+
+
+def test_eval_says_which_episodes_and_houses_it_takes():
+    """``--episodes N`` takes the split's first N, 10 per house: ``--episodes 20`` is two houses, not twenty."""
+    args = build_parser().parse_args(["eval", "--agent", "planner", "--episodes", "25"])
+    episodes = [SimpleNamespace(scene_id=f"house-{i // 10}") for i in range(25)]
+    line = _taken(episodes, "procedural apartment test", args, 10)
+    assert line == ("25 episodes of procedural apartment test: the first 25 in seed order, 10 per house, so 3 houses "
+                    "(house-0 ... house-2), the last with 5")
+    assert _taken(episodes[:20], "procedural apartment test", args, 10).endswith("so 2 houses (house-0 ... house-1)")
+    help_text = build_parser().commands["eval"][0].format_help()
+    assert "first N in seed order, 10 per house, so ceil(N/10)" in " ".join(help_text.split())
+    assert "default: 200, the first 20 houses" in " ".join(help_text.split())
+
+
+@pytest.mark.parametrize("argv, suggestion", [
+    (["eval", "--agent", "planner", "--max-steps", "5"], "; did you mean --max-episode-steps? (see 'mapless eval"),
+    (["policy", "train", "--stage", "bc", "--out", "x", "--max-steps=5"], "--max-updates?"),
+    (["eval", "--agent", "planner", "--max-stepz", "--seeed", "1"],
+     "did you mean --max-episode-steps (for --max-stepz), --seed"),
+])
+def test_an_unrecognized_option_suggests_the_closest_of_its_command(argv, suggestion, capsys):
+    assert main(argv) == 2
+    line = assert_one_error_line(capsys, "unrecognized arguments: ", suggestion)
+    assert line.startswith(f"mapless: error: {argv[0]}")
+
+
+def test_an_unrecognized_word_gets_no_suggestion(capsys):
+    assert main(["eval", "--agent", "planner", "extra"]) == 2
+    assert "did you mean" not in assert_one_error_line(capsys, "unrecognized arguments: extra")
 
 
 def test_scenes_show_writes_a_png_and_prints_json(tmp_path, capsys):
@@ -128,6 +165,7 @@ def test_episodes_generate_then_eval_on_the_file(episodes_file, tmp_path, capsys
     assert result["num_episodes"] == 3
     assert [e["episode_id"] for e in result["episodes"]] == ids
     assert result["episodes_source"] == str(episodes_file)
+    assert f"mapless eval: ran 3 episodes of {episodes_file} (all; 1 scene)" in capsys.readouterr().err
 
 
 def test_episodes_generate_prints_a_summary(tmp_path, capsys):
@@ -179,6 +217,10 @@ def test_demo_writes_result_and_figures(tmp_path, capsys):
     assert result["figures"] and all(Path(f).read_bytes()[:8] == PNG_MAGIC for f in result["figures"])
     assert all(Path(f).parent == tmp_path / "demo" / "figures" for f in result["figures"])
     assert (tmp_path / "demo" / "episode_000.gif").read_bytes()[:4] == b"GIF8"
+    err = capsys.readouterr().err
+    # The closing line's colours are the GIF's key; the planner has no estimate to show.
+    assert f"(noisy RGB | depth | map: {describe_map_key(gif_map_key('planner'))})" in err
+    assert "red goal and success circle" in err and "estimate" not in err.splitlines()[-1]
 
 
 @pytest.mark.slow

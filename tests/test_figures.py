@@ -5,20 +5,30 @@ from __future__ import annotations
 
 import math
 
+import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from matplotlib.collections import PathCollection
+from matplotlib.collections import LineCollection, PathCollection
 from PIL import Image
 
 from mapless.config import TINY
+from mapless.eval.result import AGENTS
 from mapless.eval.figures import (
+    COLLISION_RGB,
+    ESTIMATE_CMAP,
+    GIF_COLLISION_RGB,
     GIF_ESTIMATE_RGB,
+    GIF_GOAL_RGB,
     GIF_MIN_HEIGHT_PX,
     GIF_MIN_WIDTH_PX,
     GIF_TRUE_RGB,
+    GOAL_RGB,
+    LOCALIZATION,
+    describe_map_key,
     distance_bins,
     episode_title,
+    gif_map_key,
     gif_scale,
     map_frames,
     plot_success_vs_distance,
@@ -81,17 +91,74 @@ def test_episode_gif_is_upscaled_with_nearest_neighbour_and_captioned(tmp_path):
     width, height = gif.size
     assert width == (64 + 64 + 80) * k >= GIF_MIN_WIDTH_PX and gif.n_frames == 3
     body_h = 40 * k
-    caption_h = (height - body_h) // 2
-    assert caption_h >= 12  # a header and a caption line around the panels
     first = np.asarray(gif.convert("RGB"))
-    panel = first[caption_h:caption_h + body_h]
+    top = _body_top(first)
+    assert top >= 12 and height - top - body_h >= 24  # a header above the panels, caption and key below
+    panel = first[top:top + body_h]
     # The RGB edge at column 32 becomes a sharp edge at 32 k (no blending), red exactly on one side.
     assert tuple(panel[5, 32 * k - 1]) == (200, 10, 10) and tuple(panel[5, 32 * k]) == (0, 0, 0)
     # Header and caption carry text (dark pixels on the white strips).
-    assert (first[:caption_h] < 100).any() and (first[caption_h + body_h:] < 100).any()
+    assert (first[:top] < 100).any() and (first[top + body_h:] < 100).any()
     # The map's key colours survive the GIF palette exactly.
     colours = {tuple(c) for c in first.reshape(-1, 3)}
     assert GIF_TRUE_RGB in colours and GIF_ESTIMATE_RGB in colours
+
+
+def _body_top(frame: np.ndarray) -> int:
+    """The first row of the GIF's panels: where column 2 turns the RGB panel's red (200, 10, 10)."""
+    return int(np.flatnonzero((frame[:, 2] == (200, 10, 10)).all(axis=1))[0])
+
+
+def test_map_frames_draw_the_success_circle_and_collisions_over_the_agent():
+    grid = _grid()
+    true_xz = np.array([[-0.95, 2.05], [0.0, 2.5], [1.0, 3.0]])
+    frames = map_frames(grid, true_xz, 40, goal_xz=np.array([2.5, 3.5]), success_distance_m=0.36,
+                        collided=np.array([False, True]))
+    last = frames[-1]
+    # Goal (2.5, 3.5) -> pixel (row 30, col 70); 0.36 m = 7.2 px: a 1 px ring 7 px away, nothing in between.
+    for row, col in ((30, 77), (30, 62), (37, 70), (22, 70)):
+        assert tuple(last[row, col]) == GIF_GOAL_RGB, (row, col)
+    for row, col in ((30, 74), (30, 79), (33, 70)):
+        assert tuple(last[row, col]) != GIF_GOAL_RGB, (row, col)
+    # Step 2 was blocked: a magenta cross at (1.0, 3.0) -> (20, 40), drawn over the black agent marker.
+    for row, col in ((20, 40), (18, 38), (22, 42), (18, 42), (22, 38)):
+        assert tuple(last[row, col]) == GIF_COLLISION_RGB, (row, col)
+    assert tuple(last[19, 40]) == (0, 0, 0)  # the agent marker around the cross
+    assert not (frames[1] == GIF_COLLISION_RGB).all(axis=2).any()  # not before the collision
+    without = map_frames(grid, true_xz, 40, goal_xz=np.array([2.5, 3.5]))
+    assert tuple(without[-1][30, 77]) != GIF_GOAL_RGB  # no success distance, no circle
+
+
+def test_episode_gif_shows_the_success_circle_and_collisions_in_their_colours(tmp_path):
+    grid = _grid()
+    true_xz = np.array([[-0.95, 2.05], [0.0, 2.5], [1.0, 3.0]])
+    maps = map_frames(grid, true_xz, 40, goal_xz=np.array([2.5, 3.5]), success_distance_m=0.36,
+                      collided=np.array([False, True]))
+    rgb = [np.full((40, 64, 3), (200, 10, 10), np.uint8) for _ in range(3)]
+    rgb[1][:, 40:], rgb[2][:, 40:] = 50, 90  # distinct frames (PIL merges equal ones)
+    depth = [np.full((40, 64, 1), 0.5, np.float32)] * 3
+    write_episode_gif(rgb, depth, tmp_path / "e.gif", maps=maps, map_key=gif_map_key("vo-fused"))
+    gif = Image.open(tmp_path / "e.gif")
+    k = gif_scale(64 + 64 + 80, 40)
+    gif.seek(2)
+    last = np.asarray(gif.convert("RGB"))
+    top, left = _body_top(last), 2 * 64 * k
+    ring = last[top + 30 * k:top + 31 * k, left + 77 * k:left + 78 * k]  # map pixel (30, 77), upscaled
+    assert (ring == GIF_GOAL_RGB).all()
+    cross = last[top + 18 * k:top + 19 * k, left + 38 * k:left + 39 * k]  # map pixel (18, 38)
+    assert (cross == GIF_COLLISION_RGB).all()
+
+
+def test_gif_key_names_the_localization_and_the_demo_line_says_the_same_colours():
+    key = gif_map_key("vo-fused-tta")
+    assert ("estimate (fused odometry, test-time ensembled)", GIF_ESTIMATE_RGB, "orange") in key
+    assert ("goal and success circle", GIF_GOAL_RGB, "red") in key
+    assert ("collisions", GIF_COLLISION_RGB, "magenta") in key
+    assert len({rgb for _, rgb, _ in key}) == len(key)  # every element its own colour
+    words = describe_map_key(key)
+    assert "orange estimate (fused odometry" in words and "red goal and success circle" in words
+    assert "magenta collisions" in words and "blue true path" in words
+    assert not any("estimate" in label for label, _, _ in gif_map_key("planner"))  # it estimates nothing
 
 
 def test_gif_scale_reaches_the_minimum_size_and_leaves_large_frames_alone():
@@ -121,6 +188,48 @@ def test_episode_map_has_a_legend_entry_per_element_and_a_title_in_words():
         assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "z (m)"
         assert ax.get_xlim() == pytest.approx((-1.0, 3.0)) and ax.get_ylim() == pytest.approx((4.0, 2.0))
         assert any("scale: " in t.get_text() for t in _all_texts(fig))
+    finally:
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("agent, words", [("gt-policy", "true egomotion"), ("vo", "learned VO"),
+                                          ("vo-tta", "learned VO, test-time ensembled"),
+                                          ("vo-geometric", "geometric odometry"), ("vo-fused", "fused odometry"),
+                                          ("vo-fused-tta", "fused odometry, test-time ensembled")])
+def test_episode_map_legend_names_how_the_agent_localizes(agent, words):
+    true_xz = np.array([[-0.5, 2.5], [0.0, 2.5], [0.5, 3.0]])
+    fig = topdown_figure(_grid(), true_xz=true_xz, estimated_xz=true_xz[:2] + 0.1, agent_name=agent)
+    try:
+        (entry,) = [t for t in _legend(fig) if "estimate of its path" in t]
+        assert f"({words}; orange → yellow)" in entry and "visual odometry" not in entry
+    finally:
+        plt.close(fig)
+
+
+def test_every_agent_with_an_estimate_has_a_localization_name():
+    assert set(LOCALIZATION) == set(AGENTS) - {"oracle", "planner"}
+
+
+def test_the_estimate_never_takes_the_goal_or_collision_colours():
+    """The estimate once started in the red of the goal and the collision crosses (an autumn colormap)."""
+    grid = _grid()
+    true_xz = np.array([[-0.5, 2.5], [0.0, 2.5], [0.0, 2.5], [0.5, 3.0]])
+    fig = topdown_figure(grid, true_xz=true_xz, estimated_xz=true_xz[:3] + 0.05, start_xz=true_xz[0],
+                         goal_xz=np.array([1.0, 3.2]), collided=np.array([False, True, False]))
+    try:
+        ax = fig.axes[0]
+        (cross,) = [line for line in ax.get_lines() if line.get_marker() == "x"]
+        (square,) = [line for line in ax.get_lines() if line.get_marker() == "s" and
+                     tuple(line.get_xdata()) == (1.0,)]
+        assert np.allclose(matplotlib.colors.to_rgb(cross.get_color()), np.array(COLLISION_RGB) / 255)
+        assert np.allclose(matplotlib.colors.to_rgb(square.get_color()), np.array(GOAL_RGB) / 255)
+        estimate = [c for c in ax.collections if isinstance(c, LineCollection) and c.cmap is ESTIMATE_CMAP]
+        assert len(estimate) == 1
+        shades = ESTIMATE_CMAP(np.linspace(0.0, 1.0, 11))[:, :3]
+        for rgb in (GOAL_RGB, COLLISION_RGB):
+            assert np.linalg.norm(shades - np.array(rgb) / 255, axis=1).min() > 0.3, rgb
+        # The GIF's estimate is the colormap's first colour: the same orange in both pictures.
+        assert np.allclose(shades[0], np.array(GIF_ESTIMATE_RGB) / 255)
     finally:
         plt.close(fig)
 

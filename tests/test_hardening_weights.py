@@ -160,3 +160,42 @@ def test_a_diverging_vo_run_stops_at_the_first_non_finite_loss_keeping_its_last_
     last = tmp_path / "last.pt"
     if last.exists():  # whatever was saved before the blow-up loads: it is finite
         load_vo_checkpoint(last)
+
+
+@pytest.mark.slow
+def test_a_diverging_ppo_run_stops_at_the_first_non_finite_loss_keeping_its_last_checkpoint(tmp_path, monkeypatch):
+    from mapless.policy import train as policy_train
+    from mapless.task.episodes import generate_split_episodes
+
+    episodes = generate_split_episodes("train", 8, TINY)
+    config = replace(TINY, policy_train=replace(TINY.policy_train, ppo_steps=160, checkpoint_every=1))
+    policy_train.train_policy(config, "ppo", episodes, tmp_path, progress=False, max_updates=2)
+    before = (tmp_path / "last.pt").read_bytes()
+    real = policy_train.ppo_minibatch_loss
+
+    def blows_up(*args, **kwargs):
+        out = real(*args, **kwargs)
+        return {**out, "total": out["total"] * float("nan")}
+
+    monkeypatch.setattr(policy_train, "ppo_minibatch_loss", blows_up)
+    with pytest.raises(DivergedError, match=r"policy train: the ppo loss is nan at update 3"):
+        policy_train.train_policy(config, "ppo", episodes, tmp_path, progress=False)
+    assert (tmp_path / "last.pt").read_bytes() == before  # the last good checkpoint, untouched
+
+
+def test_a_checkpoint_whose_model_is_a_string_is_refused_by_eval_and_init(tmp_path, capsys):
+    state = _state("policy")
+    state.pop("meta_sha256")
+    state.pop("model_sha256")
+    torch.save({**state, "model": "weights"}, tmp_path / "s.pt")
+    assert main(["eval", "--agent", "gt-policy", "--policy-checkpoint", str(tmp_path / "s.pt"), "--episodes",
+                 "1"]) == 2
+    assert "'model' entry is a str" in _one_error(capsys)
+    assert main(["policy", "train", "--preset", "tiny", "--stage", "ppo", "--init", str(tmp_path / "s.pt"),
+                 "--out", str(tmp_path / "run")]) == 2
+    assert "'model' entry is a str" in _one_error(capsys)
+
+
+def test_vo_train_refuses_an_infinite_learning_rate(tmp_path, capsys):
+    assert main(["vo", "train", "--preset", "tiny", "--online", "--lr", "inf", "--out", str(tmp_path / "r")]) == 2
+    assert "--lr: must be a finite number" in _one_error(capsys)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from mapless.config import SensorNoiseConfig
+from mapless.devices import REDWOOD_DISPARITY_CONSTANT, flat_lookup_table, load_redwood_table
 from mapless.errors import MaplessError
 from mapless.odometry.calibration import CalibrationError, DepthCalibration
-from mapless.sim.redwood_table import flat_lookup_table, load_redwood_table
-from mapless.sim.sensor_noise import REDWOOD_DISPARITY_CONSTANT, redwood_noise
+from mapless.sim.sensor_noise import redwood_noise
 
 LAYOUTS = ("v0.1.7", "80x80x5")
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapless.sim.redwood_table import (
+from mapless.devices import (
     evaluate_redwood_model,
     fit_redwood_model,
     flat_lookup_table,
@@ -45,7 +45,7 @@ def test_package_data_is_compact() -> None:
 
 @needs_official
 def test_fit_error_against_official_table() -> None:
-    """Bounds a little above the figures stated in redwood_table's docstring (RMSE 0.0065, max 0.167)."""
+    """Bounds a little above the figures stated in mapless.devices' docstring (RMSE 0.0065, max 0.167)."""
     errors = redwood_fit_errors(load_redwood_table(None), load_redwood_table(str(OFFICIAL)))
     assert errors["valid_cells"] == 5679
     assert errors["validity_mismatch_fraction"] == 0.0

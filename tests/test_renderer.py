@@ -22,11 +22,11 @@ from scipy import stats
 from scipy.special import ndtr
 
 from mapless.config import CPU, SensorNoiseConfig
+from mapless.devices import flat_lookup_table, load_redwood_table, redwood_lookup_stride
 from mapless.geometry import pitch_rotation, pixel_rays, yaw_rotation
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.shapes import Material, box, quad, shade, with_textures
 from mapless.scenes.textures import make_texture_array
-from mapless.sim.redwood_table import flat_lookup_table, load_redwood_table, redwood_lookup_stride
 from mapless.sim.renderer import Renderer
 from mapless.sim.sensor_noise import (
     clip_and_normalize_depth,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mapless.sim.redwood_table import flat_lookup_table, load_redwood_table, redwood_lookup_stride
+from mapless.devices import flat_lookup_table, load_redwood_table, redwood_lookup_stride
 from mapless.sim.sensor_noise import (
     clip_and_normalize_depth,
     gaussian_rgb_noise,

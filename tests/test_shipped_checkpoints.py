@@ -12,7 +12,9 @@ import pytest
 import torch
 
 from mapless.agent import AgentSpec
-from mapless.cli import SHIPPED, shipped_checkpoint
+from mapless.checkpoints import SHIPPED
+from mapless.errors import MaplessError
+from mapless.cli import shipped_checkpoint
 from mapless.config import CPU
 from mapless.eval.runner import evaluate_agent
 from mapless.policy.model import read_policy_checkpoint
@@ -77,3 +79,17 @@ def test_the_paper_agent_with_the_shipped_pair_navigates_as_measured(first_test_
     assert [(s, c) for s, c, *_ in got] == [(s, c) for s, c, *_ in LEARNED_VO_AGENT]
     assert [x for g in got for x in g[2:]] == pytest.approx([x for w in LEARNED_VO_AGENT for x in w[2:]], abs=1e-6)
     assert result.agent == "vo-tta" and result.odometry["kind"] == "learned" and not result.odometry["beyond_paper"]
+
+
+def test_shipped_finds_the_checkpoints_from_any_working_directory(tmp_path, monkeypatch):
+    from mapless.checkpoints import demo_checkpoints, shipped
+
+    monkeypatch.chdir(tmp_path)  # the README's snippet runs from anywhere, not only the repo root
+    for kind in ("vo", "policy"):
+        assert shipped(kind).is_file() and shipped(kind).is_absolute()
+    assert demo_checkpoints("cpu") == (shipped("vo"), shipped("policy"), "shipped")
+    assert demo_checkpoints("tiny")[:2] == (None, None) and "preset 'cpu'" in demo_checkpoints("tiny")[2]
+    with pytest.raises(MaplessError, match="unknown checkpoint kind"):
+        shipped("map")
+    with pytest.raises(MaplessError, match="both --vo-checkpoint and --policy-checkpoint"):
+        demo_checkpoints("cpu", vo="x.pt")

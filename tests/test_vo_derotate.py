@@ -1,6 +1,6 @@
-"""VO de-rotation (``VOModelConfig.derotate``) and forward compensation (``VOModelConfig.compensate_forward``): the
-warps against analytic rays and against rendered steps, the other action's rows untouched, Flip equivariance (so
-test-time ensembling stays consistent), checkpoints unchanged."""
+"""VO de-rotation (``VOModelConfig.derotate``) and the depth warp of a forward step (``VOModel.warp``, the refining
+pass's re-projection): the warps against analytic rays and against rendered steps, the other action's rows
+untouched, Flip equivariance (so test-time ensembling stays consistent), checkpoints unchanged."""
 
 from __future__ import annotations
 
@@ -12,16 +12,15 @@ import pytest
 import torch
 from rendered_rooms import START, render_pairs
 
-from mapless.config import CPU, MotionConfig, VOModelConfig, config_from_dict
+from mapless.config import CPU, MotionConfig, config_from_dict, upgrade_config_dict
 from mapless.geometry import forward_vector, right_vector
 from mapless.vo.augment import flip
-from mapless.vo.model import VOModel, derotation_grids, forward_offset
+from mapless.vo.model import VOModel, derotation_grids
 
 CAMERA = CPU.camera
 PLAIN_VO = replace(CPU.vo, derotate=False)
 """The cpu VO without de-rotation (the preset's, like the shipped VO's, de-rotates turns)."""
 DEROTATING = replace(CPU, vo=replace(PLAIN_VO, derotate=True))
-COMPENSATING = replace(CPU, vo=replace(PLAIN_VO, compensate_forward=True))
 
 
 def test_grids_match_analytic_rays_without_pitch():
@@ -111,15 +110,33 @@ def test_state_dict_config_and_errors():
         replace_embedding(torch.zeros(1, 8, CAMERA.height, CAMERA.width))
 
 
-def test_forward_offset_and_grid_against_analytic_rays():
+def forward_offset(pitch_deg: float, forward_m: float) -> np.ndarray:
+    """Frame t+1's camera centre in frame t's camera coordinates after a commanded forward step (the agent moves
+    along its -z; the camera, pitched about x, translates by P^T (0, 0, -forward_m))."""
+    a = math.radians(pitch_deg)
+    pitch = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
+    return pitch.T @ np.array([0.0, 0.0, -forward_m])
+
+
+FORWARD = torch.tensor([[0.0, 0.0, -CPU.motion.forward_m, 0.0]])
+"""The commanded forward step as an egomotion (dx, dy, dz, dyaw)."""
+
+
+def test_forward_offset_is_the_camera_motion_of_a_forward_step():
+    from mapless.vo.model import camera_motion
+
+    np.testing.assert_allclose(forward_offset(0.0, 0.25), [0.0, 0.0, -0.25], atol=1e-12)
+    for pitch in (0.0, -20.0):
+        rotation, offset = camera_motion(FORWARD.double(), pitch)
+        np.testing.assert_allclose(offset[0].numpy(), forward_offset(pitch, 0.25), atol=1e-12)
+        np.testing.assert_allclose(rotation[0].numpy(), np.eye(3), atol=1e-12)
+
+
+def test_warp_by_a_forward_step_against_analytic_rays():
     """Level camera: frame t+1's centre is forward_m further along -z; a plane at z-depth D in frame t+1 is seen by
     frame t at D + forward_m, so every ray's grid position shrinks towards the centre by D / (D + forward_m)."""
-    np.testing.assert_allclose(forward_offset(0.0, 0.25), [0.0, 0.0, -0.25], atol=1e-12)
-    a = math.radians(-20.0)
-    np.testing.assert_allclose(forward_offset(-20.0, 0.25), [0.0, -0.25 * math.sin(a), -0.25 * math.cos(a)],
-                               atol=1e-12)
     camera = replace(CAMERA, pitch_deg=0.0)
-    config = replace(PLAIN_VO, compensate_forward=True)
+    config = replace(PLAIN_VO, refine=True)
     model = VOModel(config, camera=camera, motion=CPU.motion)
     h, w = config.input_height, config.input_width
     depth_m = 2.0
@@ -128,7 +145,7 @@ def test_forward_offset_and_grid_against_analytic_rays():
     cols = torch.arange(w, dtype=torch.float32)
     pair[:, 0] = ((cols + 0.5) / w)[None, :].expand(h, w)  # frame t's red channel: its normalized column
     pair[:, 3] = (2.5 - camera.min_depth_m) / (camera.max_depth_m - camera.min_depth_m)
-    out = model.compensate(pair, torch.tensor([0]))
+    out = model.warp(pair, FORWARD)
     # Frame t sampled where frame t+1's column appears: x_t = x_t1 * D / (D + f), in [0, 1] units u = (x + 1) / 2.
     x_t1 = (2 * cols + 1) / w - 1
     expect = (x_t1 * depth_m / (depth_m + 0.25) + 1) / 2
@@ -149,13 +166,13 @@ def forward_pairs():
     return render_pairs({"exact": exact, "slip": exact + np.array([slip[0], 0.0, slip[2], 0.0])})
 
 
-def test_compensated_forward_frame_matches_the_frame_after(forward_pairs):
-    """An exact forward step compensated: frame t re-projected equals frame t+1 (RGB and z-depth) to a fraction of
+def test_warp_by_the_true_forward_step_matches_the_frame_after(forward_pairs):
+    """An exact forward step warped away: frame t re-projected equals frame t+1 (RGB and z-depth) to a fraction of
     the raw pair's difference, and the depth re-expression is needed; 5 cm of slip stays visible."""
-    model = VOModel.from_config(COMPENSATING)
+    model = VOModel.from_config(replace(CPU, vo=replace(PLAIN_VO, refine=True)))
     pair = forward_pairs["exact"]
     before = pair.clone()
-    out = model.compensate(pair, torch.tensor([0]))
+    out = model.warp(pair, FORWARD)
     torch.testing.assert_close(pair, before, rtol=0, atol=0)
     torch.testing.assert_close(out[:, 4:], pair[:, 4:], rtol=0, atol=0)  # frame t+1 as it was
 
@@ -171,37 +188,15 @@ def test_compensated_forward_frame_matches_the_frame_after(forward_pairs):
     sampled = out[0, 3] - forward_offset(CAMERA.pitch_deg, CPU.motion.forward_m)[2] / span
     assert error(out, *depth) < 0.2 * (sampled - pair[0, 7]).abs()[valid].mean().item()
     slipped = forward_pairs["slip"]
-    assert error(model.compensate(slipped, torch.tensor([0])), *depth) > 3 * error(out, *depth)
+    assert error(model.warp(slipped, FORWARD), *depth) > 3 * error(out, *depth)
 
 
-def test_turn_rows_untouched_by_compensation_and_flip_equivariant():
-    model = VOModel.from_config(COMPENSATING).eval()
-    g = torch.Generator().manual_seed(1)
-    pair = torch.rand(6, 8, CAMERA.height, CAMERA.width, generator=g)
-    turns = torch.tensor([1, 2, 1, 1, 2, 2])
-    assert model.compensate(pair, turns) is pair
-    action = torch.tensor([0, 1, 2, 1, 0, 2])
-    out = model.compensate(pair, action)
-    torch.testing.assert_close(out[action > 0], pair[action > 0], rtol=0, atol=0)
-    assert not torch.allclose(out[action == 0, :4], pair[action == 0, :4])
-    mirrored = flip(pair[:, :4], pair[:, 4:], action + 1)
-    compensated_mirror = model.compensate(torch.cat([mirrored.frames_t, mirrored.frames_t1], 1), mirrored.action - 1)
-    torch.testing.assert_close(compensated_mirror, out.flip(-1), rtol=0, atol=1e-4)
-    both = VOModel.from_config(replace(CPU, vo=replace(PLAIN_VO, derotate=True, compensate_forward=True))).eval()
-    assert both.state_dict().keys() == VOModel(PLAIN_VO).state_dict().keys()
-    with torch.no_grad():
-        both.load_state_dict(model.state_dict())
-        derotating = VOModel.from_config(DEROTATING).eval()
-        derotating.load_state_dict(model.state_dict())
-        torch.testing.assert_close(both(pair[action == 0], action[action == 0]),
-                                   model(pair[action == 0], action[action == 0]))
-        torch.testing.assert_close(both(pair[action > 0], action[action > 0]),
-                                   derotating(pair[action > 0], action[action > 0]))
-
-
-def test_compensation_config_errors():
-    assert config_from_dict(COMPENSATING.to_dict()).vo.compensate_forward
-    with pytest.raises(ValueError, match="compensate_forward needs the camera and motion"):
-        VOModel(COMPENSATING.vo)
-    with pytest.raises(ValueError, match="compensate_forward needs depth"):
-        VOModelConfig(modalities="rgb", compensate_forward=True)
+def test_a_checkpoint_config_that_compensated_forward_steps_is_refused():
+    """Forward compensation was measured and not kept: a config written with it off reads as today's; one that
+    used it cannot run the same network and is refused, naming the field."""
+    old = CPU.to_dict()
+    old["vo"] = {**old["vo"], "compensate_forward": False}
+    assert config_from_dict(upgrade_config_dict(old)) == CPU
+    old["vo"]["compensate_forward"] = True
+    with pytest.raises(ValueError, match="vo.compensate_forward=True: forward compensation was measured"):
+        upgrade_config_dict(old)

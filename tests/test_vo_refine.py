@@ -17,7 +17,7 @@ from mapless.actions import MOVE_FORWARD, TURN_RIGHT
 from mapless.checkpoint import CheckpointError
 from mapless.config import CPU, TINY
 from mapless.geometry import camera_to_world, compose
-from mapless.vo.model import VOModel, camera_motion, compose_egomotion, forward_offset, load_vo_checkpoint
+from mapless.vo.model import VOModel, camera_motion, compose_egomotion, load_vo_checkpoint
 from mapless.vo.train import export_vo_weights, refine_init_weights, train
 
 CAMERA = CPU.camera
@@ -38,7 +38,7 @@ def test_compose_egomotion_matches_geometry_compose():
 @pytest.mark.parametrize("pitch_deg", [0.0, -20.0])
 def test_camera_motion_maps_the_later_camera_into_the_earlier_one(pitch_deg):
     """A point at Y in the camera after the step, taken to the world by that camera's transform and back by the
-    earlier camera's, lands at rotation @ Y + offset; a commanded forward step's offset is ``forward_offset``."""
+    earlier camera's, lands at rotation @ Y + offset (a commanded forward step's: tests/test_vo_derotate.py)."""
     before_pose, after_pose = START, compose(START, STEP)
     world_from_before = camera_to_world(before_pose, 0.88, pitch_deg)
     world_from_after = camera_to_world(after_pose, 0.88, pitch_deg)
@@ -47,8 +47,6 @@ def test_camera_motion_maps_the_later_camera_into_the_earlier_one(pitch_deg):
     expected = (world - world_from_before[:3, 3]) @ world_from_before[:3, :3]
     rotation, offset = camera_motion(torch.from_numpy(STEP[None]), pitch_deg)
     np.testing.assert_allclose(points @ rotation[0].numpy().T + offset[0].numpy(), expected, atol=1e-12)
-    _, forward = camera_motion(torch.tensor([[0.0, 0.0, -0.25, 0.0]], dtype=torch.float64), pitch_deg)
-    np.testing.assert_allclose(forward[0].numpy(), forward_offset(pitch_deg, 0.25), atol=1e-12)
 
 
 @pytest.fixture(scope="module")

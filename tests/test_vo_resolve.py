@@ -1,4 +1,4 @@
-"""benchmarks/vo_resolve.py's statistics on analytic cases: a perfect, a constant and a shrunk predictor."""
+"""experiments/vo_resolve.py's statistics on analytic cases: a perfect, a constant and a shrunk predictor."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _resolution():
-    spec = importlib.util.spec_from_file_location("vo_resolve", ROOT / "benchmarks" / "vo_resolve.py")
+    spec = importlib.util.spec_from_file_location("vo_resolve", ROOT / "experiments" / "vo_resolve.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.resolution

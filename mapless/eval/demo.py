@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mapless.agent import AgentSpec, build_agent
-from mapless.eval.figures import map_frames, write_episode_gif
+from mapless.eval.figures import describe_map_key, gif_map_key, map_frames, write_episode_gif
 from mapless.eval.result import EvalResult
 from mapless.eval.runner import evaluate_agent, run_episode
 from mapless.task.env import PointNavEnv
@@ -40,7 +40,7 @@ def run_demo(spec: AgentSpec, houses: int, out: Path) -> EvalResult:
     gif = out / "episode_000.gif"
     _episode_gif(spec, episodes[0], gif)
     print(f"wrote {out / 'result.json'}, {len(result.figures)} figures in {out / 'figures'} and {gif} "
-          "(noisy RGB | depth | map: true path blue, the agent's estimate orange)", file=sys.stderr)
+          f"(noisy RGB | depth | map: {describe_map_key(gif_map_key(spec.name))})", file=sys.stderr)
     return result
 
 
@@ -50,8 +50,9 @@ def _episode_gif(spec: AgentSpec, episode: Episode, path: Path) -> None:
     try:
         record = run_episode(env, build_agent(spec, env), 0, seed=0, record_frames=True)
         maps = map_frames(env.scene.navgrid, record.positions_xz, spec.config.camera.height,
-                          estimated_xz=record.estimated_xz, goal_xz=env.goal_position[[0, 2]])
+                          estimated_xz=record.estimated_xz, goal_xz=env.goal_position[[0, 2]],
+                          success_distance_m=spec.config.task.success_distance_m, collided=record.collided)
     finally:
         env.close()
     write_episode_gif([f["rgb"] for f in record.frames], [f["depth"] for f in record.frames], path, maps=maps,
-                      actions=record.actions, distances_m=record.distances_m)
+                      actions=record.actions, distances_m=record.distances_m, map_key=gif_map_key(spec.name))

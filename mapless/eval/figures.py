@@ -3,9 +3,12 @@
 Top-down maps draw the navigation grid seen from above (x to the right, z downward, so yaw 0 faces up), with a
 legend of its areas (navigable floor light, floor too close to obstacles grey, walls and furniture brown, no floor
 black) and a scale bar. Episode maps add the true trajectory in a blue-green colormap (cv2 COLORMAP_WINTER in
-the paper), the agent's own estimate of it in red-yellow (COLORMAP_AUTUMN), both going from the first colour at the
-start to the last at the end, the start (blue square), the goal (red square, with the success circle), the end of
-the episode, collisions (red crosses) and a title that says the outcome in words.
+the paper), the agent's own estimate of it in orange-yellow (dashed; the paper's red-yellow COLORMAP_AUTUMN would
+start in the goal's red), both going from the first colour at the start to the last at the end, the start (blue
+square), the goal (red square, with the success circle), the end of the episode, collisions (magenta crosses) and a
+title that says the outcome in words. The legend names how the agent localized (``LOCALIZATION``). The GIF's map
+panel (``map_frames``) uses the same colours: the estimate orange, the goal and its success circle red, collisions
+magenta.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import Colormap, LinearSegmentedColormap  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # noqa: E402
@@ -42,13 +46,24 @@ AREA_LEGEND = (
 )
 """Legend label and colour of each area of ``grid_image``."""
 
-TRUE_PATH_CMAP, ESTIMATE_CMAP = "winter", "autumn"
+GOAL_RGB = (220, 30, 30)
+"""The goal and its success circle, in the maps and the GIF (red)."""
+COLLISION_RGB = (200, 0, 200)
+"""Collision crosses, in the maps and the GIF (magenta: apart from the goal's red and the estimate's orange)."""
+ESTIMATE_RGB = (250, 150, 20)
+"""The estimated path in the GIF, and the start of its orange-to-yellow colormap in the maps."""
+TRUE_PATH_CMAP = matplotlib.colormaps["winter"]
+ESTIMATE_CMAP = LinearSegmentedColormap.from_list("estimate", [np.array(ESTIMATE_RGB) / 255, (0.92, 0.8, 0.0)])
+LOCALIZATION = {"gt-policy": "true egomotion", "vo": "learned VO", "vo-tta": "learned VO, test-time ensembled",
+                "vo-geometric": "geometric odometry", "vo-fused": "fused odometry",
+                "vo-fused-tta": "fused odometry, test-time ensembled"}
+"""How each agent that estimates its path (``mapless.eval.result.AGENTS``) localizes, as the legends say it."""
 ACTION_NAMES = {STOP: "stop", MOVE_FORWARD: "move forward 0.25 m", TURN_LEFT: "turn left 30°",
                 TURN_RIGHT: "turn right 30°"}
 
 # Colours of the GIF's map panel (map_frames).
-GIF_TRUE_RGB, GIF_ESTIMATE_RGB = (40, 90, 220), (250, 150, 20)
-GIF_GOAL_RGB, GIF_START_RGB = (220, 30, 30), (20, 40, 130)
+GIF_TRUE_RGB, GIF_ESTIMATE_RGB = (40, 90, 220), ESTIMATE_RGB
+GIF_GOAL_RGB, GIF_START_RGB, GIF_COLLISION_RGB = GOAL_RGB, (20, 40, 130), COLLISION_RGB
 GIF_MIN_HEIGHT_PX, GIF_MIN_WIDTH_PX = 270, 900
 """``write_episode_gif`` upscales frames (nearest neighbour, integer factor) to at least this size."""
 
@@ -77,7 +92,7 @@ def _save(fig: plt.Figure, path: str | Path) -> None:
         plt.close(fig)
 
 
-def _path(ax: plt.Axes, xz: np.ndarray, cmap: str, width: float, linestyle: str = "solid") -> None:
+def _path(ax: plt.Axes, xz: np.ndarray, cmap: Colormap, width: float, linestyle: str = "solid") -> None:
     if len(xz) < 2:
         return
     segments = np.stack([xz[:-1], xz[1:]], axis=1)
@@ -116,8 +131,13 @@ def _room_labels(ax: plt.Axes, house: House) -> None:
                 zorder=2, bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.75, "edgecolor": "none"})
 
 
-def _cmap_colour(cmap: str, value: float) -> tuple[float, float, float, float]:
-    return matplotlib.colormaps[cmap](value)
+def _cmap_colour(cmap: Colormap, value: float) -> tuple[float, float, float, float]:
+    return cmap(value)
+
+
+def localization_name(agent_name: str | None) -> str:
+    """How ``agent_name`` localizes (``LOCALIZATION``), e.g. 'fused odometry'; 'its odometry' for another name."""
+    return LOCALIZATION.get(agent_name or "", "its odometry")
 
 
 def episode_title(episode: dict[str, Any], agent_name: str | None = None) -> str:
@@ -162,7 +182,8 @@ def topdown_figure(
     """A top-down map of ``grid`` with a legend and a scale bar, and whatever is given of: the true and the
     estimated trajectory ((T, 2) world x-z arrays), start, goal, collisions (``collided``: (T - 1,) bool, one per
     step, marking ``true_xz[1:]``), room labels (``house``). With ``episode`` (its metrics) the title says the
-    outcome (``episode_title``) and ``title``, if any, goes above it."""
+    outcome (``episode_title``) and ``title``, if any, goes above it; the estimate's legend entry names how
+    ``agent_name`` localizes (``localization_name``)."""
     rows, cols = grid.shape
     map_w = 6.0
     fig, ax = plt.subplots(figsize=(map_w + 3.4, max(3.0, map_w * rows / max(cols, 1)) + 0.8))
@@ -181,18 +202,20 @@ def topdown_figure(
         estimated_xz = np.asarray(estimated_xz)
         _path(ax, estimated_xz, ESTIMATE_CMAP, 1.8, "dashed")
         handles.append(Line2D([], [], color=_cmap_colour(ESTIMATE_CMAP, 0.4), lw=1.8, ls="--",
-                              label="the agent's own estimate of its path\n(visual odometry; red → yellow)"))
+                              label=f"the agent's own estimate of its path\n({localization_name(agent_name)}; "
+                                    "orange → yellow)"))
     if collided is not None and true_xz is not None:
         collided = np.asarray(collided, dtype=bool)
         hits = true_xz[1:][: len(collided)][collided[: len(true_xz) - 1]]
         if len(hits):
-            ax.plot(hits[:, 0], hits[:, 1], "x", color="#d62728", ms=7, mew=2, zorder=5)
-        handles.append(Line2D([], [], ls="none", marker="x", color="#d62728", ms=7, mew=2,
+            ax.plot(hits[:, 0], hits[:, 1], "x", color=np.array(COLLISION_RGB) / 255, ms=7, mew=2, zorder=5)
+        handles.append(Line2D([], [], ls="none", marker="x", color=np.array(COLLISION_RGB) / 255, ms=7, mew=2,
                               label=f"collision: a step blocked by an obstacle ({len(hits)})"))
     if goal_xz is not None:
-        ax.add_patch(plt.Circle(tuple(goal_xz), success_distance_m, color="red", fill=False, lw=1.2, zorder=4))
-        ax.plot(*goal_xz, "s", color="red", ms=8, mec="white", zorder=6)
-        handles.append(Line2D([], [], ls="none", marker="s", color="red", ms=8, mec="white",
+        goal = np.array(GOAL_RGB) / 255
+        ax.add_patch(plt.Circle(tuple(goal_xz), success_distance_m, color=goal, fill=False, lw=1.2, zorder=4))
+        ax.plot(*goal_xz, "s", color=goal, ms=8, mec="white", zorder=6)
+        handles.append(Line2D([], [], ls="none", marker="s", color=goal, ms=8, mec="white",
                               label=f"goal (circle: STOP within {success_distance_m:g} m succeeds)"))
     if start_xz is not None:
         ax.plot(*start_xz, "s", color="blue", ms=8, mec="white", zorder=6)
@@ -295,10 +318,13 @@ def success_vs_distance_figure(episodes: list[dict], bins: int = 6, *, agent_nam
 
 
 def map_frames(grid: NavGrid, true_xz: np.ndarray, height: int, *, estimated_xz: np.ndarray | None = None,
-               goal_xz: np.ndarray | None = None) -> list[np.ndarray]:
+               goal_xz: np.ndarray | None = None, success_distance_m: float | None = None,
+               collided: np.ndarray | None = None) -> list[np.ndarray]:
     """Per step t, a (height, W, 3) uint8 top-down map with the start (dark blue), the true path (blue, 3 px
-    squares) and the estimated path (orange, 1 px dots drawn on top, so that both stay visible where they agree)
-    up to t and the goal (red): the map panel of ``write_episode_gif``. Paths are (T, 2) world x-z arrays."""
+    squares), collisions (magenta 5 px crosses over everything else; ``collided``: (T - 1,) bool, one per step,
+    marking ``true_xz[1:]``) and the estimated path (orange, 1 px dots drawn on top, so that both stay visible
+    where they agree) up to t, the goal (red) and its success circle (a 1 px red ring of radius
+    ``success_distance_m``): the map panel of ``write_episode_gif``. Paths are (T, 2) world x-z arrays."""
     from PIL import Image
 
     base = grid_image(grid)
@@ -315,19 +341,43 @@ def map_frames(grid: NavGrid, true_xz: np.ndarray, height: int, *, estimated_xz:
         row, col = pixel(p)
         img[max(0, row - r):row + r + 1, max(0, col - r):col + r + 1] = color
 
+    def cross(img: np.ndarray, p: np.ndarray, color: tuple[int, int, int], r: int = 2) -> None:
+        row, col = pixel(p)
+        for i in range(-r, r + 1):
+            for c in (col - i, col + i):
+                if 0 <= row + i < height and 0 <= c < width:
+                    img[row + i, c] = color
+
     frames, canvas = [], base.copy()
+    if goal_xz is not None and success_distance_m is not None:
+        # The pixels whose centres lie within half a pixel of the circle.
+        centre_col = (float(goal_xz[0]) - grid.origin[0]) / grid.cell_m * scale
+        centre_row = (float(goal_xz[1]) - grid.origin[1]) / grid.cell_m * scale
+        rows, cols = np.mgrid[0:height, 0:width] + 0.5
+        ring = np.abs(np.hypot(rows - centre_row, cols - centre_col) - success_distance_m / grid.cell_m * scale)
+        canvas[ring <= 0.5] = GIF_GOAL_RGB
     if goal_xz is not None:
         dot(canvas, goal_xz, GIF_GOAL_RGB, 2)
     if len(true_xz):
         dot(canvas, true_xz[0], GIF_START_RGB, 2)
+    hits = np.zeros(len(true_xz), dtype=bool)
+    if collided is not None:
+        steps = np.asarray(collided, dtype=bool)[: max(len(true_xz) - 1, 0)]
+        hits[1:1 + len(steps)] = steps
     for t in range(len(true_xz)):
         dot(canvas, true_xz[t], GIF_TRUE_RGB)
         if estimated_xz is not None and t < len(estimated_xz):
             dot(canvas, estimated_xz[t], GIF_ESTIMATE_RGB, 0)
         frame = canvas.copy()
         dot(frame, true_xz[t], (0, 0, 0), 2)
+        for hit in true_xz[: t + 1][hits[: t + 1]]:  # on top of everything, the agent included
+            cross(frame, hit, GIF_COLLISION_RGB)
         frames.append(frame)
     return frames
+
+
+MapKey = tuple[tuple[str, tuple[int, int, int], str], ...]
+"""A colour key: (label, RGB, colour in words) per element (``gif_map_key``)."""
 
 
 def gif_scale(width: int, height: int) -> int:
@@ -337,12 +387,13 @@ def gif_scale(width: int, height: int) -> int:
 
 def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str | Path, fps: int = 8,
                       maps: list[np.ndarray] | None = None, *, actions: list[int] | None = None,
-                      distances_m: list[float] | None = None) -> None:
+                      distances_m: list[float] | None = None, map_key: MapKey | None = None) -> None:
     """Animated GIF of an episode's observations, readable as is: RGB (H, W, 3) uint8 beside depth (H, W, 1) in
     [0, 1] (grey, dark = near) and, if given, a map panel per frame (``map_frames`` with height H), upscaled with
     nearest neighbour by ``gif_scale``, under a header naming the panels and over a caption per frame: step, the
     action that led to the frame (``actions``: one per step, frame t > 0 follows ``actions[t - 1]``), the geodesic
-    distance to the goal (``distances_m``: one per frame) and the map's colour key."""
+    distance to the goal (``distances_m``: one per frame) and, on lines of its own, the map's colour key
+    (``map_key``: ``gif_map_key`` of the agent; by default ``gif_map_key()``)."""
     from PIL import Image, ImageDraw, ImageFont
 
     h, w = rgb[0].shape[:2]
@@ -351,6 +402,8 @@ def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str 
     font = ImageFont.load_default(size=max(12, 6 * k))
     line_h = int(font.size * 1.5)
     total_w = (2 * w + map_w) * k
+    key = gif_map_key() if map_key is None else map_key
+    key_rows = _key_rows(key, font, total_w) if maps is not None else []
     names = ["camera RGB (noisy)", "depth (dark = near, black = no reading)"] + (["map (top-down)"] if maps else [])
     frames = []
     last = len(rgb) - 1
@@ -360,7 +413,7 @@ def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str 
         if maps is not None:
             panels.append(maps[min(t, len(maps) - 1)])
         body = np.concatenate(panels, axis=1).repeat(k, axis=0).repeat(k, axis=1)
-        canvas = Image.new("RGB", (total_w, 2 * line_h + h * k), (255, 255, 255))
+        canvas = Image.new("RGB", (total_w, (2 + len(key_rows)) * line_h + h * k), (255, 255, 255))
         canvas.paste(Image.fromarray(body), (0, line_h))
         draw = ImageDraw.Draw(canvas)
         for x, name in zip((0, w * k, 2 * w * k), names):
@@ -372,8 +425,8 @@ def write_episode_gif(rgb: list[np.ndarray], depth: list[np.ndarray], path: str 
             parts.append(f"{distances_m[t]:.2f} m to the goal")
         y = line_h + h * k + line_h // 6
         draw.text((6, y), "   ·   ".join(parts), fill=(0, 0, 0), font=font)
-        if maps is not None:
-            _map_key(draw, total_w, y, font)
+        for i, row in enumerate(key_rows):
+            _draw_key_row(draw, row, y + (i + 1) * line_h, font)
         frames.append(canvas)
     palette = _gif_palette(frames)
     frames = [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
@@ -389,7 +442,7 @@ def _gif_palette(frames: list[Any]) -> Any:
     from PIL import Image
 
     reserved = [(255, 255, 255), (0, 0, 0), GIF_START_RGB, GIF_TRUE_RGB, GIF_ESTIMATE_RGB, GIF_GOAL_RGB,
-                *(rgb for _, rgb in AREA_LEGEND)]
+                GIF_COLLISION_RGB, *(rgb for _, rgb in AREA_LEGEND)]
     picks = frames[:: max(1, len(frames) // 16)][:16]
     small = [f.resize((f.width // 4, f.height // 4), Image.NEAREST) for f in picks]
     mosaic = Image.new("RGB", (small[0].width, small[0].height * len(small)))
@@ -402,19 +455,54 @@ def _gif_palette(frames: list[Any]) -> Any:
     return palette
 
 
-GIF_MAP_KEY = (("agent", (0, 0, 0)), ("start", GIF_START_RGB), ("true path", GIF_TRUE_RGB),
-               ("its estimate", GIF_ESTIMATE_RGB), ("goal", GIF_GOAL_RGB))
-"""Colour key of the GIF's map panel (``map_frames``), drawn right-aligned in the caption."""
+def gif_map_key(agent_name: str | None = None) -> MapKey:
+    """Colour key of the GIF's map panel (``map_frames``) for ``agent_name``: (label, RGB, colour in words) per
+    element, the estimate named by how the agent localizes (``LOCALIZATION``) and left out for an agent that
+    estimates nothing (oracle, planner); with no name, the estimate of 'its odometry'."""
+    estimate = agent_name is None or agent_name in LOCALIZATION
+    return tuple(entry for entry in (
+        ("agent", (0, 0, 0), "black"),
+        ("start", GIF_START_RGB, "dark blue"),
+        ("true path", GIF_TRUE_RGB, "blue"),
+        (f"estimate ({localization_name(agent_name)})", GIF_ESTIMATE_RGB, "orange") if estimate else None,
+        ("goal and success circle", GIF_GOAL_RGB, "red"),
+        ("collisions", GIF_COLLISION_RGB, "magenta"),
+    ) if entry is not None)
 
 
-def _map_key(draw: Any, right: int, y: int, font: Any) -> None:
+def describe_map_key(map_key: MapKey) -> str:
+    """The key in words, e.g. 'black agent, dark blue start, ..., magenta collisions' (``mapless demo`` prints it)."""
+    return ", ".join(f"{colour} {label}" for label, _, colour in map_key)
+
+
+def _key_rows(map_key: MapKey, font: Any, width: int) -> list[list[tuple[str, tuple[int, int, int]]]]:
+    """The key's entries in rows that fit ``width`` pixels, in order."""
+    from PIL import Image, ImageDraw
+
+    draw = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    rows: list[list[tuple[str, tuple[int, int, int]]]] = [[]]
+    used = 6
+    for label, rgb, _ in map_key:
+        entry_w = _key_entry_width(draw, label, font)
+        if rows[-1] and used + entry_w > width:
+            rows.append([])
+            used = 6
+        rows[-1].append((label, rgb))
+        used += entry_w
+    return [row for row in rows if row]
+
+
+def _key_entry_width(draw: Any, label: str, font: Any) -> int:
+    return int(font.size * 0.8) + 4 + int(draw.textlength(label, font=font)) + 14
+
+
+def _draw_key_row(draw: Any, row: list[tuple[str, tuple[int, int, int]]], y: int, font: Any) -> None:
     box = int(font.size * 0.8)
-    widths = [box + 4 + int(draw.textlength(label, font=font)) + 14 for label, _ in GIF_MAP_KEY]
-    x = right - sum(widths) - 6
-    for (label, rgb), width in zip(GIF_MAP_KEY, widths):
+    x = 6
+    for label, rgb in row:
         draw.rectangle((x, y + 2, x + box, y + 2 + box), fill=rgb)
         draw.text((x + box + 4, y), label, fill=(0, 0, 0), font=font)
-        x += width
+        x += _key_entry_width(draw, label, font)
 
 
 def plot_drift(result: dict, path: str | Path) -> None:

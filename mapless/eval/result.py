@@ -20,12 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from mapless.errors import MaplessError
+from mapless.names import RESULT_AGENTS
 from mapless.plain import write_json
 
 VO_AGENTS = ("vo", "vo-tta")
 """Agent names of the learned-VO agent (the paper's), without and with test-time ensembling."""
 
-AGENTS = ("oracle", "planner", "gt-policy", "vo", "vo-tta", "vo-geometric", "vo-fused", "vo-fused-tta")
+AGENTS = RESULT_AGENTS
 """Every agent name ``mapless eval`` writes (``AgentSpec.name``); a result naming another is not one of ours."""
 
 RATE_METRICS = ("success", "spl", "soft_spl")

@@ -6,11 +6,11 @@ table for each pixel's cell (the pixel remapped to a 640 x 480 image, 6 x 8-pixe
 ``DepthCalibration.undistort`` inverts that: it solves ``d = d_obs * f(pixel, d)`` per pixel by fixed-point steps
 (f is linear in d between bin centres, so each step solves the current bin exactly).
 
-A calibration is one of: the table the sensor model renders with (``SensorNoiseConfig`` through the renderer's own
-loader: the package's fitted table, or the official file it names), the package's fitted table, any ``.npy`` table
-of shape (80, 80, 5) or (80, 400) (a real camera's calibration fits this slot), or ``none`` (identity: depth is
-used as observed). The layout ('v0.1.7' or '80x80x5', ``mapless.sim.redwood_table.LAYOUT_STRIDES``) says how the
-camera indexes the table and must match the sensor's.
+A calibration is one of: the table the sensor model renders with (``SensorNoiseConfig`` through the loader the
+renderer uses, ``mapless.devices.load_redwood_table``: the package's fitted table, or the official file it names),
+the package's fitted table, any ``.npy`` table of shape (80, 80, 5) or (80, 400) (a real camera's calibration fits
+this slot), or ``none`` (identity: depth is used as observed). The layout ('v0.1.7' or '80x80x5',
+``mapless.devices.LAYOUT_STRIDES``) says how the camera indexes the table and must match the sensor's.
 
 A pixel whose cell reads a zero factor in any of its five bin slots (the table's invalid cells, and under the
 v0.1.7 layout the cells that straddle one) cannot be inverted and comes out invalid (0).
@@ -23,23 +23,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapless.config import SensorNoiseConfig
-from mapless.errors import MaplessError
-from mapless.sim.redwood_table import (
+from mapless.devices import (
     DEPTH_BINS,
     FLAT_WIDTH,
+    REDWOOD_CELL_H_PX,
+    REDWOOD_CELL_W_PX,
+    REDWOOD_MAX_DEPTH_M,
+    REDWOOD_MODEL_HEIGHT_PX,
+    REDWOOD_MODEL_WIDTH_PX,
     TABLE_COLS,
     TABLE_ROWS,
     flat_lookup_table,
     load_redwood_table,
     redwood_lookup_stride,
 )
-from mapless.sim.sensor_noise import (
-    REDWOOD_MAX_DEPTH_M,
-    REDWOOD_CELL_H_PX,
-    REDWOOD_CELL_W_PX,
-    REDWOOD_MODEL_HEIGHT_PX,
-    REDWOOD_MODEL_WIDTH_PX,
-)
+from mapless.errors import MaplessError
 
 MIN_FACTOR = 1e-5
 """Multipliers below this are invalid (the sensor model outputs 0 for them)."""
@@ -148,7 +146,7 @@ class DepthCalibration:
 
 
 def _load(path: str | None) -> np.ndarray:
-    """The (80, 80, 5) table via the renderer's loader; its errors become CalibrationError (naming the file)."""
+    """The (80, 80, 5) table via the renderer's loader (``load_redwood_table``); its errors become CalibrationError."""
     try:
         return load_redwood_table(path)
     except ValueError as err:

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapless.config import CameraConfig, OdometryConfig, SensorNoiseConfig
+from mapless.devices import REDWOOD_DISPARITY_CONSTANT, REDWOOD_DISPARITY_NOISE, REDWOOD_DISPARITY_STEPS
 from mapless.geometry import pitch_rotation, pixel_rays
 from mapless.odometry.calibration import DepthCalibration
-from mapless.sim.sensor_noise import REDWOOD_DISPARITY_CONSTANT, REDWOOD_DISPARITY_NOISE, REDWOOD_DISPARITY_STEPS
 
 
 def block_disparity_sd(noise: SensorNoiseConfig) -> float:

@@ -32,7 +32,7 @@ from mapless.odometry.cloud import PlanarCloud, frame_cloud
 from mapless.odometry.icp import PRIOR_VARIANCE_FLOOR, planar_icp
 from mapless.odometry.interface import Odometry, OdometryEstimate
 from mapless.actions import MOVE_FORWARD, STOP
-from mapless.sim.actuation_noise import PYROBOT_NOISE_MODELS, TRUNCATION_SD, noiseless_egomotion
+from mapless.devices import PYROBOT_NOISE_MODELS, TRUNCATION_SD, noiseless_egomotion
 
 PLANAR = [0, 2, 3]
 """Indices of (dx, dz, dyaw) in a (4,) egomotion."""

@@ -25,8 +25,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mapless.actions import NUM_ACTIONS
-from mapless.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, load_weights
-from mapless.config import Config, PolicyModelConfig, upgrade_config_dict
+from mapless.checkpoint import CheckpointError, CheckpointKind, checkpoint_config, load_weights, read_checkpoint
+from mapless.config import Config, PolicyModelConfig
 from mapless.nets.resnet import ResNet, build_resnet, compression_head, feature_size
 
 CHECKPOINT_FORMAT = "mapless.policy.checkpoint/1"
@@ -207,13 +207,14 @@ class PolicyNet(nn.Module):
         return actions, log_probs, values, logits, state
 
 
+POLICY_CHECKPOINT = CheckpointKind("policy", CHECKPOINT_FORMAT, CHECKPOINT_KEYS, PolicyCheckpointError)
+"""Policy checkpoints, for ``mapless.checkpoint.read_checkpoint``."""
+
+
 def read_policy_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The state dict of a policy checkpoint (weights-only load), its config with values renamed since older
-    versions mapped to today's (``mapless.config.upgrade_config_dict``); PolicyCheckpointError names the file."""
-    state = load_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_KEYS, "policy", PolicyCheckpointError)
-    if isinstance(state["config"], dict):
-        upgrade_config_dict(state["config"])
-    return state
+    """``read_checkpoint(path, POLICY_CHECKPOINT)``: the state dict, weights-only, hashes checked, config upgraded;
+    PolicyCheckpointError names the file."""
+    return read_checkpoint(path, POLICY_CHECKPOINT)
 
 
 def build_policy(config: Config) -> PolicyNet:
@@ -223,7 +224,12 @@ def build_policy(config: Config) -> PolicyNet:
 
 def load_policy_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[PolicyNet, Config]:
     """The policy (eval mode, on ``device``) and the full Config of a policy checkpoint."""
-    state = read_policy_checkpoint(path)
+    return policy_from_state(read_policy_checkpoint(path), path, device)
+
+
+def policy_from_state(state: dict[str, Any], path: str | Path,
+                      device: str | torch.device = "cpu") -> tuple[PolicyNet, Config]:
+    """The policy and Config of a checkpoint state already read (``path`` names it in messages)."""
     config = checkpoint_config(state, path, PolicyCheckpointError)
     model = build_policy(config)
     load_weights(model, state["model"], path, "policy", PolicyCheckpointError)

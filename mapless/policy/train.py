@@ -62,6 +62,7 @@ from mapless.checkpoint import (
 )
 from mapless.config import Config
 from mapless.distributed import DistInfo, mean_over_ranks, setup_distributed
+from mapless import names
 from mapless.plain import json_safe
 from mapless.provenance import init_reference, provenance, stages_of
 from mapless.provenance import stage as provenance_stage
@@ -83,7 +84,7 @@ from mapless.scenes.procedural import parse_scene_id
 from mapless.task.episodes import Episode, EpisodeError, check_episode
 from mapless.task.vector_env import VectorPointNavEnv
 
-STAGES = ("bc", "dagger", "ppo")
+STAGES = names.STAGES
 """Training stages, in order: behaviour cloning, DAgger, PPO."""
 
 COLLECTION_FORMAT = "mapless.policy.collection/1"

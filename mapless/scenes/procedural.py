@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapless.config import HouseConfig
+from mapless.names import FAMILIES
 from mapless.scenes.mesh import SceneMesh
 from mapless.scenes.shapes import Material, Part, box, prism, quad, with_textures
 from mapless.scenes.textures import make_texture_array
 
-FAMILIES = ("apartment", "office")
 DOOR_HEIGHT_M = 2.05
 
 

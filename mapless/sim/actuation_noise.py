@@ -2,7 +2,8 @@
 
 Source: HS ``habitat_sim/agent/controls/pyrobot_noisy_controls.py`` (same numbers and logic in the 2020 and 2021
 challenge builds), selected by HL's ``pyrobotnoisy`` action space; the challenge uses LoCoBot / Proportional with
-noise multiplier 0.5.
+noise multiplier 0.5. The numbers (``PYROBOT_NOISE_MODELS``, ``TRUNCATION_SD``, ``MIN_COMMAND_FRACTION``) and the
+commanded motion (``noiseless_egomotion``) are in ``mapless.devices``, which the odometry's priors read too.
 
 Model. Every action of a (robot, controller) pair has a noise model for its motion type: ``linear_motion`` for
 MOVE_FORWARD, ``rotational_motion`` for the turns. Each holds a 2-D translation Gaussian ``[along the heading,
@@ -28,68 +29,12 @@ multiplier 0 draw nothing, so they leave the generator untouched.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
 from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mapless.config import ActuationNoiseConfig, MotionConfig
-
-
-TRUNCATION_SD = 3.0
-"""Every sample is truncated to mean +- this many standard deviations (HS ``_TruncatedMultivariateGaussian``)."""
-
-MIN_COMMAND_FRACTION = 0.05
-"""The raw forward translation (and raw turn rotation) sample is bounded below by -(1 - this) * |command|."""
-
-
-class MotionNoiseModel(NamedTuple):
-    """Noise of one motion type: translation [along heading, lateral] in metres, rotation in radians."""
-
-    linear_mean: tuple[float, float]
-    linear_var: tuple[float, float]
-    rotation_mean: float
-    rotation_var: float
-
-
-class ControllerNoiseModel(NamedTuple):
-    """The two motion types of a controller: ``linear_motion`` (forward moves), ``rotational_motion`` (turns)."""
-
-    linear_motion: MotionNoiseModel
-    rotational_motion: MotionNoiseModel
-
-
-PYROBOT_NOISE_MODELS: dict[str, dict[str, ControllerNoiseModel]] = {
-    "LoCoBot": {
-        "ILQR": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.014, 0.009), (0.006, 0.005), 0.008, 0.004),
-            rotational_motion=MotionNoiseModel((0.003, 0.003), (0.002, 0.003), 0.023, 0.012),
-        ),
-        "Proportional": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.017, 0.042), (0.007, 0.023), 0.031, 0.026),
-            rotational_motion=MotionNoiseModel((0.001, 0.005), (0.001, 0.004), 0.043, 0.017),
-        ),
-        "Movebase": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.074, 0.036), (0.019, 0.033), 0.189, 0.038),
-            rotational_motion=MotionNoiseModel((0.002, 0.003), (0.0, 0.002), 0.219, 0.019),
-        ),
-    },
-    "LoCoBot-Lite": {
-        "ILQR": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.142, 0.023), (0.008, 0.008), 0.031, 0.028),
-            rotational_motion=MotionNoiseModel((0.002, 0.002), (0.001, 0.002), 0.122, 0.03),
-        ),
-        "Proportional": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.135, 0.043), (0.007, 0.009), 0.049, 0.009),
-            rotational_motion=MotionNoiseModel((0.002, 0.002), (0.002, 0.001), 0.054, 0.061),
-        ),
-        "Movebase": ControllerNoiseModel(
-            linear_motion=MotionNoiseModel((0.192, 0.117), (0.055, 0.144), 0.128, 0.143),
-            rotational_motion=MotionNoiseModel((0.002, 0.001), (0.001, 0.001), 0.173, 0.025),
-        ),
-    },
-}
-"""HS ``pyrobot_noise_models``: robot -> controller -> motion type; means and **variances** (HABITAT_FACTS 2)."""
+from mapless.devices import MIN_COMMAND_FRACTION, PYROBOT_NOISE_MODELS, TRUNCATION_SD, noiseless_egomotion
 
 
 def sample_truncated_normal(mean: float, var: float, rng: np.random.Generator, lo: float | None = None) -> float:
@@ -115,19 +60,6 @@ def sample_truncated_normal(mean: float, var: float, rng: np.random.Generator, l
 def _sign(value: float) -> float:
     """np.sign for a float: -1, 0 or +1."""
     return float((value > 0.0) - (value < 0.0))
-
-
-def noiseless_egomotion(action: int, motion: MotionConfig) -> np.ndarray:
-    """The commanded egomotion (dx, dy, dz, dyaw) float64 of an action: what HL's noiseless oracle actions do."""
-    if action == MOVE_FORWARD:
-        return np.array([0.0, 0.0, -motion.forward_m, 0.0])
-    if action == TURN_LEFT:
-        return np.array([0.0, 0.0, 0.0, math.radians(motion.turn_deg)])
-    if action == TURN_RIGHT:
-        return np.array([0.0, 0.0, 0.0, -math.radians(motion.turn_deg)])
-    if action == STOP:
-        return np.zeros(4)
-    raise ValueError(f"unknown action {action!r}; expected 0 (STOP) .. 3 (TURN_RIGHT)")
 
 
 def sample_egomotion(

@@ -33,10 +33,10 @@ import numpy as np
 from scipy.special import ndtr
 
 from mapless.config import CameraConfig, SensorNoiseConfig
+from mapless.devices import flat_lookup_table, load_redwood_table, redwood_lookup_stride
 from mapless.errors import MaplessError
 from mapless.geometry import camera_intrinsics
 from mapless.scenes.mesh import SceneMesh
-from mapless.sim.redwood_table import flat_lookup_table, load_redwood_table, redwood_lookup_stride
 
 _CONTEXT: moderngl.Context | None = None
 

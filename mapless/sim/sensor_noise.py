@@ -8,8 +8,8 @@ section 3 vectorized. They are the truth the renderer's shader is tested against
   truncates, it does not round.
 - ``redwood_noise``: HS ``RedwoodDepthNoiseModel`` CPU path (``redwood_depth_noise_model.py``, after the Redwood /
   CLAMS simulator of Choi, Zhou and Koltun, CVPR 2015): pixel-position jitter, 2x2 downsampling, the 10 m range
-  limit, undistortion by the 80 x 80 x 5 table (see ``mapless.sim.redwood_table`` for its layouts) and disparity
-  noise plus quantization to 1/8 of a disparity unit, rounding half to even as numba's ``round``.
+  limit, undistortion by the 80 x 80 x 5 table and disparity noise plus quantization to 1/8 of a disparity unit,
+  rounding half to even as numba's ``round``; the table, its layouts and the constants are in ``mapless.devices``.
 - ``clip_and_normalize_depth``: what HL's ``HabitatSimDepthSensor`` does to the noisy metric depth.
 
 As in HS, the normals are float32 and the arithmetic float64 (numba promotes float32 times a float literal).
@@ -19,26 +19,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapless.sim.redwood_table import FLAT_WIDTH, LAYOUT_STRIDES, TABLE_ROWS
-
-REDWOOD_MAX_DEPTH_M = 10.0
-"""Depths at or beyond this read 0 (invalid)."""
-REDWOOD_JITTER_PX = 0.25
-"""Sd of the pixel-position jitter, pixels (times the multiplier)."""
-REDWOOD_DISPARITY_CONSTANT = 35.130
-"""Disparity = this / depth (metres): the Kinect-like baseline times focal length of the Redwood model."""
-REDWOOD_DISPARITY_NOISE = 0.027778
-"""Sd of the disparity noise, disparity units (times the multiplier)."""
-REDWOOD_DISPARITY_STEPS = 8.0
-"""Disparity is quantized to 1 / this of a unit."""
-REDWOOD_MODEL_WIDTH_PX = 640
-"""The table was made for a 640 x 480 sensor; pixel columns are remapped to this width ..."""
-REDWOOD_MODEL_HEIGHT_PX = 480
-"""... and rows to this height."""
-REDWOOD_CELL_W_PX = 8
-"""Table columns are 8-pixel bins of the 640-column image."""
-REDWOOD_CELL_H_PX = 6
-"""Table rows are 6-pixel bins of the 480-row image."""
+from mapless.devices import (
+    FLAT_WIDTH,
+    LAYOUT_STRIDES,
+    REDWOOD_CELL_H_PX,
+    REDWOOD_CELL_W_PX,
+    REDWOOD_DISPARITY_CONSTANT,
+    REDWOOD_DISPARITY_NOISE,
+    REDWOOD_DISPARITY_STEPS,
+    REDWOOD_JITTER_PX,
+    REDWOOD_MAX_DEPTH_M,
+    REDWOOD_MODEL_HEIGHT_PX,
+    REDWOOD_MODEL_WIDTH_PX,
+    TABLE_ROWS,
+)
 
 
 def gaussian_rgb_noise(rgb_u8: np.ndarray, intensity: float, normals: np.ndarray) -> np.ndarray:

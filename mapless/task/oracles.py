@@ -21,7 +21,7 @@ import numpy as np
 
 from mapless.geometry import compose, to_agent_frame
 from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
-from mapless.sim.actuation_noise import noiseless_egomotion
+from mapless.devices import noiseless_egomotion
 from mapless.task.env import PointNavEnv
 
 

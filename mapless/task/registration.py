@@ -18,9 +18,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mapless.config import PRESETS, SPLITS, Config, get_preset
+from mapless.config import PRESETS, Config, get_preset
+from mapless.names import FAMILIES, SPLITS
 from mapless.errors import MaplessError
-from mapless.scenes.procedural import FAMILIES, unknown_family
+from mapless.scenes.procedural import unknown_family
 from mapless.task.env import PointNavEnv
 from mapless.task.episodes import generate_split_episodes, load_episodes
 

@@ -31,7 +31,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_info
 
-from mapless.config import SPLITS, Config
+from mapless.config import Config
+from mapless.names import SPLITS
 from mapless.distributed import rank_and_world
 from mapless.errors import MaplessError
 from mapless.run_control import leave_stop_signals_to_parent

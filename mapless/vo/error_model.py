@@ -21,11 +21,12 @@ import numpy as np
 
 from mapless.actions import MOVE_FORWARD, TURN_RIGHT
 from mapless.checkpoint import CheckpointError
+from mapless.names import VO_ACTIONS
 
 ERROR_MODEL_FORMAT = "mapless.vo.error_model/1"
 """The ``format`` of a checkpoint's ``error_model`` entry."""
 
-ACTION_KEYS = ("forward", "left", "right")
+ACTION_KEYS = VO_ACTIONS
 """The error model's per-action entries, for env actions 1, 2, 3 (``evaluate_vo``'s groups)."""
 
 CONSERVATIVE_SD = (0.05, 0.05, 0.05)

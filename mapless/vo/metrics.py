@@ -17,10 +17,11 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from mapless.names import VO_ACTIONS
 from mapless.vo.batching import collate_pairs, is_map_style, make_loader
 from mapless.vo.predict import predict_batch
 
-ACTION_NAMES = ("forward", "left", "right")
+ACTION_NAMES = VO_ACTIONS
 """Metric groups of the VO action indices 0, 1, 2 (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)."""
 
 
@@ -36,8 +37,8 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     'left' | 'right' | 'total': {'translation_cm': mean over pairs of 100 (|dx err| + |dy err| + |dz err|),
     'rotation_crad': mean over pairs of 100 |dyaw err|, 'second_moment': E[e e^T] of the (dx, dz, dyaw) error,
     3x3 row-major (m^2, m rad, rad^2: the covariance a prior centred on the estimate carries,
-    ``mapless.vo.error_model``), 'count': pairs}}``; 'total' pools all pairs; a group without pairs reads NaN. ``tta`` predicts with the paper's test-time ensembling (Flip + Swap,
-    ``tta_predict``); the loss is then that of the ensembled prediction. The model runs in eval mode (restored
+    ``mapless.vo.error_model``), 'count': pairs}}``; 'total' pools all pairs; a group without pairs reads NaN.
+    ``tta`` predicts with the paper's test-time ensembling (Flip + Swap, ``tta_predict``); the loss is then that of the ensembled prediction. The model runs in eval mode (restored
     afterwards) on its parameters' device. Under torch.distributed each rank evaluates ``range(rank, n, world)``
     of map-style data (an iterable shards itself) and the sums are all-reduced, so every rank gets the full-set
     metrics (``distributed=False``: this process alone evaluates every pair). ``progress`` shows a bar of the pairs

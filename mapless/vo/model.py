@@ -17,12 +17,9 @@ De-rotation (``VOModelConfig.derotate``, beyond the paper): before the encoder, 
 into frame t's view by the turn's commanded yaw (``derotation_grids``: the camera's pure rotation, a homography
 that needs no depth), so what is left for the network is the actuation noise, as in a forward pair. It runs inside
 ``forward``, so training, test-time ensembling and the agent see the same input; forward rows are not touched.
-Forward compensation (``VOModelConfig.compensate_forward``, beyond the paper) does the same for forward steps with
-depth: frame t of a forward pair is re-projected into frame t+1's view by the commanded ``forward_m`` through frame
-t+1's depth (``forward_offset``, ``VOModel.compensate``); turn rows are not touched.
 Refinement (``VOModelConfig.refine``, beyond the paper): a frozen first pass (``VOModel.base``, the same network
 without ``refine``) estimates the step; frame t is re-projected into the view of the camera at that estimate
-through frame t+1's depth (``VOModel.warp``, the general form of the forward compensation), and the network itself
+through frame t+1's depth (``VOModel.warp``), and the network itself
 estimates the motion left between the aligned frames (a residual of ~1 px instead of a 30 deg turn or a 25 cm step),
 composed onto the first estimate (``compose_egomotion``).
 
@@ -45,8 +42,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mapless.actions import MOVE_FORWARD, TURN_RIGHT
-from mapless.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, load_weights
-from mapless.config import CameraConfig, Config, MotionConfig, VOModelConfig, upgrade_config_dict
+from mapless.checkpoint import CheckpointError, CheckpointKind, checkpoint_config, load_weights, read_checkpoint
+from mapless.config import CameraConfig, Config, MotionConfig, VOModelConfig
 from mapless.geometry import pitch_rotation, pixel_rays, yaw_rotation
 from mapless.vo.error_model import CONSERVATIVE_ERROR_MODEL, stored_error_model
 from mapless.nets.resnet import NormLayer, ResNet, build_resnet, compression_head, feature_size
@@ -185,23 +182,13 @@ def derotation_grids(
     return (torch.from_numpy(np.stack(grids)).float(), torch.from_numpy(np.stack(scales)).float())
 
 
-def forward_offset(pitch_deg: float, forward_m: float) -> np.ndarray:
-    """(3,) float64: frame t+1's camera centre in frame t's camera coordinates after a commanded forward step of
-    ``forward_m`` (the agent moves along its -z; the camera, pitched by ``pitch_deg`` about x and on the agent's
-    vertical axis, translates by ``P^T (0, 0, -forward_m)`` with P the pitch rotation and keeps its orientation).
-
-    A point at ``Y`` in frame t+1's camera coordinates is at ``Y + offset`` in frame t's, so its z-depth there is
-    the z-depth in frame t+1 minus ``offset[2]`` (``forward_m cos(pitch)`` more)."""
-    return pitch_rotation(math.radians(pitch_deg)).T @ np.array([0.0, 0.0, -forward_m])
-
-
 def camera_motion(egomotion: torch.Tensor, pitch_deg: float) -> tuple[torch.Tensor, torch.Tensor]:
     """``(rotation (B, 3, 3), offset (B, 3))`` taking camera coordinates after a step ``egomotion`` (B, 4) to those
     before it: a point at ``Y`` in the later camera is at ``rotation @ Y + offset`` in the earlier one.
 
     The camera, pitched by ``pitch_deg`` about x (P), sits on the agent's vertical axis, so the agent's yaw Y(dyaw)
     and translation t = (dx, dy, dz) move it by ``rotation = P^T Y P`` and ``offset = P^T t`` (the camera height
-    cancels: a yaw keeps the vertical axis). ``forward_offset`` is the offset of a commanded forward step."""
+    cancels: a yaw keeps the vertical axis)."""
     yaw = egomotion[:, 3]
     c, s = torch.cos(yaw), torch.sin(yaw)
     zero, one = torch.zeros_like(c), torch.ones_like(c)
@@ -234,14 +221,14 @@ class VOModel(nn.Module):
     GroupNorm(1) as in the paper. ``action_embedding`` is a (num_actions, embedding_dim) float32 buffer: saved in the
     state dict, never trained.
 
-    ``config.derotate``, ``config.compensate_forward`` and ``config.refine`` need the ``camera`` the frames come
+    ``config.derotate`` and ``config.refine`` need the ``camera`` the frames come
     from (its FOV, pitch and depth encoding) and the ``motion`` whose ``turn_deg`` and ``forward_m`` the steps
     were commanded with; ``VOModel.from_config(config)`` passes a full Config's. The warps' constants are
     non-persistent buffers, so state dicts are the same with and without them.
 
     With ``config.refine`` the model holds its first pass as ``base`` (a ``VOModel`` of the same config without
     ``refine``; its weights are the state dict's ``base.*`` entries, frozen: no gradients, always in eval mode) and
-    the derotation / compensation apply to that pass only. In training mode the first estimate gets Gaussian noise
+    the derotation applies to that pass only. In training mode the first estimate gets Gaussian noise
     (``config.refine_noise_m`` / ``refine_noise_rad``, from torch's global generator) before the warp.
     """
 
@@ -253,8 +240,8 @@ class VOModel(nn.Module):
         """The error model of the checkpoint this VO was loaded from (``mapless.vo.error_model``; set by
         ``load_vo_checkpoint``), None for a fresh network."""
         self.camera = camera
-        if (config.derotate or config.compensate_forward or config.refine) and (camera is None or motion is None):
-            which = "refine" if config.refine else "derotate" if config.derotate else "compensate_forward"
+        if (config.derotate or config.refine) and (camera is None or motion is None):
+            which = "refine" if config.refine else "derotate"
             raise ValueError(f"a VO model with VOModelConfig.{which} needs the camera and motion configs")
         if config.refine:
             self.base = VOModel(replace(config, refine=False), norm_layer, camera=camera, motion=motion)
@@ -265,12 +252,9 @@ class VOModel(nn.Module):
                                            camera.pitch_deg, motion.turn_deg)
             self.register_buffer("derotation_grid", grid, persistent=False)
             self.register_buffer("derotation_depth_scale", scale, persistent=False)
-        if config.refine or config.compensate_forward:  # the rays ``warp`` lifts frame t+1's depth along
+        if config.refine:  # the rays ``warp`` lifts frame t+1's depth along
             rays = pixel_rays(config.input_width, config.input_height, camera.hfov_deg)
             self.register_buffer("rays", torch.from_numpy(rays).float(), persistent=False)
-        if config.compensate_forward and not config.refine:
-            step = torch.tensor([[0.0, 0.0, -motion.forward_m, 0.0]])
-            self.register_buffer("forward_step", step, persistent=False)
         self.encoder = build_encoder(config, norm_layer)
         self.feature_hw = feature_size(config.input_height, config.input_width)
         area = self.feature_hw[0] * self.feature_hw[1]
@@ -370,18 +354,6 @@ class VOModel(nn.Module):
         warped[:, c] = self._redepth(depth, -(moved * rotation[:, None, None, :, 2]).sum(-1))
         return torch.cat([warped, pair[:, half:]], dim=1)
 
-    def compensate(self, pair: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The pair with frame t of each forward row re-projected into frame t+1's view by the commanded forward
-        step (``warp`` by ``(0, 0, -forward_m, 0)``; its offset is ``forward_offset``); turn rows and the input
-        tensor are left as they are. Frame t sees all of frame t+1's view (it is behind it), so only occlusions
-        are lost; what is left between the frames is the actuation noise."""
-        rows = torch.nonzero(action == 0).squeeze(1)
-        if rows.numel() == 0:
-            return pair
-        out = pair.clone()
-        out[rows] = self.warp(pair[rows], self.forward_step.expand(rows.numel(), -1))
-        return out
-
     def train(self, mode: bool = True) -> VOModel:
         """``nn.Module.train``; a refining model's first pass stays in eval mode (frozen: no dropout)."""
         super().train(mode)
@@ -391,14 +363,8 @@ class VOModel(nn.Module):
 
     def forward(self, pair: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C, H, W) float32 pair, (B,) int64 action -> (B, 4) float32 (dx, dy, dz, dyaw)."""
-        if action is None and (self.config.embedding != "none" or self.config.derotate
-                               or self.config.compensate_forward):
-            if self.config.derotate:
-                need = "de-rotation"
-            elif self.config.compensate_forward:
-                need = "forward compensation"
-            else:
-                need = f"embedding {self.config.embedding!r}"
+        if action is None and (self.config.embedding != "none" or self.config.derotate):
+            need = "de-rotation" if self.config.derotate else f"embedding {self.config.embedding!r}"
             raise ValueError(f"VO {need} needs the action of the pair")
         if self.config.refine:
             with torch.no_grad():
@@ -409,8 +375,6 @@ class VOModel(nn.Module):
             return compose_egomotion(start, self._head(self.warp(pair, start), action))
         if self.config.derotate:
             pair = self.derotate(pair, action)
-        if self.config.compensate_forward:
-            pair = self.compensate(pair, action)
         return self._head(pair, action)
 
     def _head(self, pair: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
@@ -428,21 +392,27 @@ class VOModel(nn.Module):
         return x
 
 
+VO_CHECKPOINT = CheckpointKind("VO", CHECKPOINT_FORMAT, CHECKPOINT_KEYS, CheckpointError)
+"""VO checkpoints, for ``mapless.checkpoint.read_checkpoint``."""
+
+
 def read_vo_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The state dict of a VO checkpoint, loaded on CPU with ``weights_only=True`` (tensors and plain containers
-    only: a file with pickled objects or code is refused), its config with values renamed since older versions
-    mapped to today's (``mapless.config.upgrade_config_dict``). Raises CheckpointError naming the file."""
-    state = load_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_KEYS, "VO", CheckpointError)
-    if isinstance(state["config"], dict):
-        upgrade_config_dict(state["config"])
-    return state
+    """``read_checkpoint(path, VO_CHECKPOINT)``: the state dict, weights-only (a file with pickled objects or code is
+    refused), hashes checked, config upgraded. Raises CheckpointError naming the file."""
+    return read_checkpoint(path, VO_CHECKPOINT)
 
 
 def load_vo_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
     """The VO model (eval mode, on ``device``) and the full Config of a VO checkpoint (``last.pt``, ``best.pt`` or
-    a shipped weights-only copy). The model's ``error_model`` is the checkpoint's; one without gets
-    ``mapless.vo.error_model.CONSERVATIVE_ERROR_MODEL`` and a warning naming the file."""
-    state = read_vo_checkpoint(path)
+    a shipped weights-only copy): ``vo_from_state`` of ``read_vo_checkpoint``."""
+    return vo_from_state(read_vo_checkpoint(path), path, device)
+
+
+def vo_from_state(state: dict[str, Any], path: str | Path,
+                  device: str | torch.device = "cpu") -> tuple[VOModel, Config]:
+    """The VO model and Config of a checkpoint state already read (``path`` names it in messages). The model's
+    ``error_model`` is the checkpoint's; one without gets ``mapless.vo.error_model.CONSERVATIVE_ERROR_MODEL`` and a
+    warning naming the file."""
     config = checkpoint_config(state, path)
     model = VOModel.from_config(config)
     load_weights(model, state["model"], path, "VO model")

@@ -32,7 +32,8 @@ import numpy as np
 
 from mapless.actions import ACTION_NAMES as NAMES
 from mapless.actions import MOTION_ACTIONS, STOP
-from mapless.config import SPLITS, Config
+from mapless.config import Config
+from mapless.names import SPLITS
 from mapless.errors import MaplessError
 from mapless.scenes.catalog import SceneCache, load_scene
 from mapless.scenes.procedural import scene_id

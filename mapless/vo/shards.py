@@ -94,7 +94,8 @@ from tqdm import tqdm
 
 from mapless import __version__
 from mapless.atomic import TEMP_PREFIX, atomic_file, atomic_write_text, fsync_dir
-from mapless.config import CPU, PAPER, SPLITS, TINY, Config
+from mapless.config import CPU, PAPER, TINY, Config
+from mapless.names import SPLITS
 from mapless.errors import MaplessError
 from mapless.plain import config_differences, plain
 from mapless.run_control import exit_with_parent

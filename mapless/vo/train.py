@@ -125,7 +125,7 @@ def export_vo_weights(checkpoint: str | Path | Sequence[str | Path], out: str | 
     return save_weights_only(out, state, fp16)
 
 
-INIT_IGNORES = ("derotate", "compensate_forward", "refine", "refine_noise_m", "refine_noise_rad")
+INIT_IGNORES = ("derotate", "refine", "refine_noise_m", "refine_noise_rad")
 """``config.vo`` fields a run may change from its ``--init`` checkpoint: they change what the network sees, not
 its weights (a plain VO seeds a derotating fine-tune), or (``refine``) add a refining pass that a plain VO's
 weights seed (``refine_init_weights``)."""
@@ -248,11 +248,10 @@ def _start_run(config: Config, train_data: Any, out_dir: Path, info: DistInfo, *
     if init_state is not None:
         weights, init_vo = init_state["model"], init_state["config"].get("vo", {})
         if config.vo.refine and not init_vo.get("refine", False):
-            for name in ("derotate", "compensate_forward"):
-                if bool(init_vo.get(name, False)) != getattr(config.vo, name):
-                    raise CheckpointError(f"{init}: the refining run's first pass is this network, trained with "
-                                          f"vo.{name}={init_vo.get(name, False)}; run with the same (vo train "
-                                          f"--{name.replace('_', '-')} when True)")
+            if bool(init_vo.get("derotate", False)) != config.vo.derotate:
+                raise CheckpointError(f"{init}: the refining run's first pass is this network, trained with "
+                                      f"vo.derotate={init_vo.get('derotate', False)}; run with the same (vo train "
+                                      "--derotate or --no-derotate)")
             weights = refine_init_weights(weights)
         elif init_vo.get("refine", False) and not config.vo.refine:
             raise CheckpointError(f"{init}: a refining VO (vo.refine) seeds only a refining run: add --refine")

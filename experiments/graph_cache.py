@@ -6,7 +6,7 @@ then loads the scene (house generation, navigation grid) and builds its corner g
 empty cache folder (build + write), and from the filled folder (read). Prints one JSON object of per-house
 seconds and their medians, plus the cache file sizes::
 
-    .venv/bin/python benchmarks/graph_cache.py --houses 8
+    .venv/bin/python experiments/graph_cache.py --houses 8
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Rows (PAPER.md Table 1; all R18 half width unless named): ``r1`` no embedding, `
 Resumable: a VO run continues from its ``last.pt``, a finished VO run (``done.json``) is not retrained and an
 existing result JSON is not re-evaluated. Prints the report summary as JSON.
 
-    .venv/bin/python benchmarks/ablation.py --policy-checkpoint P --data outputs/vo_data --steps 3000 \\
+    .venv/bin/python experiments/ablation.py --policy-checkpoint P --data outputs/vo_data --steps 3000 \\
         --seeds 0,1,2 --episodes 200 --rows r1,r3,r6 --out outputs/ablation
 """
 

@@ -1,4 +1,4 @@
-"""What a smaller cpu policy network saves in the PPO loop and what it costs in SPL on a short run (issue 13).
+"""What a smaller cpu policy network saves in the PPO loop and what it costs in SPL on a short run.
 
 For each network variant (``PolicyModelConfig`` overrides of the cpu preset; ``cpu`` is the shipped shape):
 
@@ -12,7 +12,7 @@ For each network variant (``PolicyModelConfig`` overrides of the cpu preset; ``c
 Resumable: each variant trains in ``OUT/<variant>`` (resumes from its last.pt) and a variant with an
 ``eval.json`` is not evaluated again. Prints one JSON object::
 
-    .venv/bin/python benchmarks/policy_small.py --episodes-file outputs/policy/train_episodes_v2.json.gz \\
+    .venv/bin/python experiments/policy_small.py --episodes-file outputs/policy/train_episodes_v2.json.gz \\
         --out outputs/policy_small --steps 200000 --episodes 200
 """
 

@@ -7,7 +7,7 @@ deviation from the action's mean is fully seen; 0: the model predicts a constant
 predicting the action's mean (what a model that sees nothing of that output would get). Units: metres, radians.
 With ``--tta`` the predictions are the paper's test-time ensemble (Flip + Swap). Prints one JSON object.
 
-    .venv/bin/python benchmarks/vo_resolve.py --checkpoint mapless/checkpoints/vo_cpu.pt \\
+    .venv/bin/python experiments/vo_resolve.py --checkpoint mapless/checkpoints/vo_cpu.pt \\
         --data outputs/vo_val_fresh --split val --tta
 """
 

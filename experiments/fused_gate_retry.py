@@ -7,7 +7,7 @@ estimated again with the retry, and both errors against the true egomotion are k
 fused odometry returned before the retry) and the retry's result (or the VO's again where the retry is gated too).
 Prints one JSON object: the counts, per gated step the errors (dx, dz cm, dyaw crad), and the medians::
 
-    .venv/bin/python benchmarks/fused_gate_retry.py --episodes 150
+    .venv/bin/python experiments/fused_gate_retry.py --episodes 150
 """
 
 from __future__ import annotations

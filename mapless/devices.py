@@ -1,10 +1,15 @@
-"""The Redwood depth distortion table: the package's fitted stand-in, the official file, and its lookup layouts.
+"""The depth camera's and the robot's device models, as data: the Redwood distortion table and noise constants,
+and the LoCoBot's PyRobot actuation noise.
 
-The Redwood depth noise model (HABITAT_FACTS section 3b) divides each depth by a multiplier read from an
-80 x 80 x 5 table: 80 rows (6-pixel bins of a 480-row image) x 80 columns (8-pixel bins of a 640-column image)
-x 5 depth bins centred at 1, 3, 5, 7, 9 m; 0 marks invalid cells (depth 0 comes out). habitat-sim ships it as
-``redwood-depth-dist-model.npy``, float32 (80, 400). mapless does not redistribute that file. Instead
-``mapless/sim/data/redwood_fit.npz`` holds a smooth model fitted to it by ``scripts/fit_redwood_table.py``:
+The simulator renders with them (``mapless.sim.sensor_noise``, ``mapless.sim.renderer``,
+``mapless.sim.actuation_noise``) and the odometry inverts them (``mapless.odometry.calibration``, ``.cloud``,
+``.geometric``); both import them from here, so the odometry needs nothing from the simulator. NumPy only.
+
+Redwood distortion table. The Redwood depth noise model (HABITAT_FACTS section 3b) divides each depth by a
+multiplier read from an 80 x 80 x 5 table: 80 rows (6-pixel bins of a 480-row image) x 80 columns (8-pixel bins of
+a 640-column image) x 5 depth bins centred at 1, 3, 5, 7, 9 m; 0 marks invalid cells (depth 0 comes out).
+habitat-sim ships it as ``redwood-depth-dist-model.npy``, float32 (80, 400). mapless does not redistribute that
+file. Instead ``mapless/data/redwood_fit.npz`` holds a smooth model fitted to it by ``scripts/fit_redwood_table.py``:
 
 - values: per depth bin, a tensor-product Legendre polynomial of degree 4 in the row and 8 in the column, in
   normalized cell coordinates ``(index - 39.5) / 39.5`` in [-1, 1], least-squares fitted on the valid cells
@@ -23,16 +28,28 @@ Layouts. The model reads bin k of cell (yb, xb) at flat index ``yb * 400 + xb * 
 with stride S = 4 in HS v0.1.7 (which reshapes the table to (80, 100, 4), mis-indexing it; the 2021 challenge
 build) and S = 5 after HS PR #1684 (the table's true 80 x 80 x 5 layout). The flat array is the same for both,
 ``table.reshape(80, 400)``; only the stride of the lookup differs.
+
+Redwood noise constants (``REDWOOD_*``): HS ``RedwoodDepthNoiseModel`` (``redwood_depth_noise_model.py``, after the
+Redwood / CLAMS simulator of Choi, Zhou and Koltun, CVPR 2015); ``mapless.sim.sensor_noise`` states the algorithm.
+
+PyRobot actuation noise (HABITAT_FACTS section 2): HS ``habitat_sim/agent/controls/pyrobot_noisy_controls.py``
+(same numbers in the 2020 and 2021 challenge builds), selected by HL's ``pyrobotnoisy`` action space; the challenge
+uses LoCoBot / Proportional with noise multiplier 0.5. ``mapless.sim.actuation_noise`` states how a step is drawn;
+``noiseless_egomotion`` is the commanded motion that noise perturbs.
 """
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from numpy.polynomial import legendre
 
+from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mapless.config import MotionConfig
 from mapless.errors import MaplessError
 
 TABLE_ROWS = 80
@@ -48,14 +65,14 @@ LAYOUT_STRIDES = {"v0.1.7": 4, "80x80x5": 5}
 """Lookup stride S of each table layout: bin k of cell (yb, xb) is at flat index yb * 400 + xb * S + k."""
 
 FIT_DATA = "data/redwood_fit.npz"
-"""The fitted model, relative to the ``mapless.sim`` package."""
+"""The fitted model, relative to the ``mapless`` package."""
 
 _CENTRE = (TABLE_ROWS - 1) / 2.0
 
 
-
 class RedwoodTableError(MaplessError):
     """A Redwood distortion table file that cannot be used; the message names the file."""
+
 
 def redwood_lookup_stride(layout: str) -> int:
     """Stride S of ``layout`` ('v0.1.7': 4, '80x80x5': 5) in the flat lookup ``yb * 400 + xb * S + k``."""
@@ -108,7 +125,7 @@ def load_redwood_table(path: str | None) -> np.ndarray:
 
 def load_fit_params() -> dict[str, np.ndarray]:
     """The package's fitted model parameters (see ``fit_redwood_model``)."""
-    with resources.as_file(resources.files("mapless.sim").joinpath(FIT_DATA)) as path:
+    with resources.as_file(resources.files("mapless").joinpath(FIT_DATA)) as path:
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in ("coef", "valid_box", "invalid_boxes")}
 
@@ -218,3 +235,92 @@ def redwood_fit_errors(fitted: np.ndarray, official: np.ndarray) -> dict[str, fl
         "valid_cells": int(valid.sum()),
         "validity_mismatch_fraction": float(np.mean(valid_cells(fitted) != valid)),
     }
+
+
+REDWOOD_MAX_DEPTH_M = 10.0
+"""Depths at or beyond this read 0 (invalid)."""
+REDWOOD_JITTER_PX = 0.25
+"""Sd of the pixel-position jitter, pixels (times the multiplier)."""
+REDWOOD_DISPARITY_CONSTANT = 35.130
+"""Disparity = this / depth (metres): the Kinect-like baseline times focal length of the Redwood model."""
+REDWOOD_DISPARITY_NOISE = 0.027778
+"""Sd of the disparity noise, disparity units (times the multiplier)."""
+REDWOOD_DISPARITY_STEPS = 8.0
+"""Disparity is quantized to 1 / this of a unit."""
+REDWOOD_MODEL_WIDTH_PX = 640
+"""The table was made for a 640 x 480 sensor; pixel columns are remapped to this width ..."""
+REDWOOD_MODEL_HEIGHT_PX = 480
+"""... and rows to this height."""
+REDWOOD_CELL_W_PX = 8
+"""Table columns are 8-pixel bins of the 640-column image."""
+REDWOOD_CELL_H_PX = 6
+"""Table rows are 6-pixel bins of the 480-row image."""
+
+
+TRUNCATION_SD = 3.0
+"""Every sample is truncated to mean +- this many standard deviations (HS ``_TruncatedMultivariateGaussian``)."""
+
+MIN_COMMAND_FRACTION = 0.05
+"""The raw forward translation (and raw turn rotation) sample is bounded below by -(1 - this) * |command|."""
+
+
+class MotionNoiseModel(NamedTuple):
+    """Noise of one motion type: translation [along heading, lateral] in metres, rotation in radians."""
+
+    linear_mean: tuple[float, float]
+    linear_var: tuple[float, float]
+    rotation_mean: float
+    rotation_var: float
+
+
+class ControllerNoiseModel(NamedTuple):
+    """The two motion types of a controller: ``linear_motion`` (forward moves), ``rotational_motion`` (turns)."""
+
+    linear_motion: MotionNoiseModel
+    rotational_motion: MotionNoiseModel
+
+
+PYROBOT_NOISE_MODELS: dict[str, dict[str, ControllerNoiseModel]] = {
+    "LoCoBot": {
+        "ILQR": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.014, 0.009), (0.006, 0.005), 0.008, 0.004),
+            rotational_motion=MotionNoiseModel((0.003, 0.003), (0.002, 0.003), 0.023, 0.012),
+        ),
+        "Proportional": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.017, 0.042), (0.007, 0.023), 0.031, 0.026),
+            rotational_motion=MotionNoiseModel((0.001, 0.005), (0.001, 0.004), 0.043, 0.017),
+        ),
+        "Movebase": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.074, 0.036), (0.019, 0.033), 0.189, 0.038),
+            rotational_motion=MotionNoiseModel((0.002, 0.003), (0.0, 0.002), 0.219, 0.019),
+        ),
+    },
+    "LoCoBot-Lite": {
+        "ILQR": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.142, 0.023), (0.008, 0.008), 0.031, 0.028),
+            rotational_motion=MotionNoiseModel((0.002, 0.002), (0.001, 0.002), 0.122, 0.03),
+        ),
+        "Proportional": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.135, 0.043), (0.007, 0.009), 0.049, 0.009),
+            rotational_motion=MotionNoiseModel((0.002, 0.002), (0.002, 0.001), 0.054, 0.061),
+        ),
+        "Movebase": ControllerNoiseModel(
+            linear_motion=MotionNoiseModel((0.192, 0.117), (0.055, 0.144), 0.128, 0.143),
+            rotational_motion=MotionNoiseModel((0.002, 0.001), (0.001, 0.001), 0.173, 0.025),
+        ),
+    },
+}
+"""HS ``pyrobot_noise_models``: robot -> controller -> motion type; means and **variances** (HABITAT_FACTS 2)."""
+
+
+def noiseless_egomotion(action: int, motion: MotionConfig) -> np.ndarray:
+    """The commanded egomotion (dx, dy, dz, dyaw) float64 of an action: what HL's noiseless oracle actions do."""
+    if action == MOVE_FORWARD:
+        return np.array([0.0, 0.0, -motion.forward_m, 0.0])
+    if action == TURN_LEFT:
+        return np.array([0.0, 0.0, 0.0, math.radians(motion.turn_deg)])
+    if action == TURN_RIGHT:
+        return np.array([0.0, 0.0, 0.0, -math.radians(motion.turn_deg)])
+    if action == STOP:
+        return np.zeros(4)
+    raise ValueError(f"unknown action {action!r}; expected 0 (STOP) .. 3 (TURN_RIGHT)")

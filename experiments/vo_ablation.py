@@ -12,7 +12,7 @@ full+TTA, on forward-step translation MAE (cm) and turn rotation MAE (centi-rad)
 the error. Resumable: each run lives in ``OUT/<variant>_s<seed>`` (training resumes from its last.pt) and a run with
 an ``eval.json`` is skipped. Prints one JSON object.
 
-    .venv/bin/python benchmarks/vo_ablation.py --data outputs/vo_data --out outputs/vo_ablation --steps 1500 \\
+    .venv/bin/python experiments/vo_ablation.py --data outputs/vo_data --out outputs/vo_ablation --steps 1500 \\
         --seeds 0,1 --bf16
 """
 

@@ -17,7 +17,7 @@ translation MAE (cm) and turn rotation MAE (centi-rad), with TTA; positive = mor
 the error (the paper's direction). Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
 last.pt) and a run with an ``eval.json`` is skipped. Prints one JSON object.
 
-    .venv/bin/python benchmarks/vo_scale.py --data outputs/vo_data300k --eval-data outputs/vo_val_fresh \\
+    .venv/bin/python experiments/vo_scale.py --data outputs/vo_data300k --eval-data outputs/vo_val_fresh \\
         --out outputs/vo_scale --steps 10000 --seeds 0,1 --rows r18_40k,r18_all,r50_all --bf16
 """
 

@@ -1,4 +1,4 @@
-"""What pays in the PPO loop on this CPU, side by side in one run (issue 13): loop layouts and network-level options.
+"""What pays in the PPO loop on this CPU, side by side in one run: loop layouts and network-level options.
 
 1. **Loop variants** (``mapless.bench.ppo.bench_ppo`` with ``PolicyTrainConfig`` overrides, the bare vector env of
    the same layout timed in the same call): the preset as it is; ``update_threads`` 1 vs 2 (the gradient step on
@@ -11,7 +11,7 @@
 
 Prints one JSON object. Stop background training first (the figures are wall-clock rates on shared cores)::
 
-    .venv/bin/python benchmarks/ppo_variants.py --updates 6 > outputs/bench/ppo_variants.json
+    .venv/bin/python experiments/ppo_variants.py --updates 6 > outputs/bench/ppo_variants.json
 """
 
 from __future__ import annotations
