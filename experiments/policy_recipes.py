@@ -7,7 +7,8 @@ for ``--steps`` env steps; the recipes differ only in the added terms:
 * ``ppo``: nothing added;
 * ``aux``: ``--aux inverse_dynamics,temporal_distance,cpc_a`` (weight 0.1 each);
 * ``teacher``: ``--teacher planner``, weight 0.5 annealed linearly to 0 over the first two thirds of the steps;
-* ``both``: the two together.
+* ``both``: the two together;
+* ``blind``: plain PPO with the depth input zeroed (how much the encoder contributes; not in the default grid).
 
 Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume continues bit for bit), its weights are
 exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
@@ -35,6 +36,7 @@ RECIPES = {
     "aux": ["--aux", "inverse_dynamics,temporal_distance,cpc_a"],
     "teacher": ["--teacher", "planner", "--teacher-coef", "0.5"],
     "both": ["--aux", "inverse_dynamics,temporal_distance,cpc_a", "--teacher", "planner", "--teacher-coef", "0.5"],
+    "blind": ["--blind"],
 }
 COMMON = ["--stage", "ppo", "--lr", "1e-4", "--terminal-reward", "spl", "--checkpoint-every", "10"]
 STEPS_PER_UPDATE = 6 * 64
@@ -151,7 +153,7 @@ def plot(result: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green"}
+    colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for name, points in result["runs"].items():
         recipe, seed = name.rsplit("-s", 1)
@@ -181,7 +183,7 @@ def main() -> int:
     parser.add_argument("--snapshot-steps", type=int, default=50_000)
     parser.add_argument("--val-episodes", type=int, default=200)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    parser.add_argument("--recipes", nargs="+", default=["ppo", "aux", "teacher", "both"], choices=list(RECIPES))
     parser.add_argument("--summary", action="store_true", help="print the curves as JSON instead of training")
     parser.add_argument("--plot", default=None, help="with --summary: write the curves PNG here")
     args = parser.parse_args()

@@ -681,8 +681,8 @@ class OdometryConfig:
     """Fused odometry: where the ICP started from the learned VO is gated, run it once more from the VO's
     estimate with the VO's covariance plus the actuation noise's (``action_prior``) as prior and gate, and take that
     result when it passes (status 'retry:icp'); else the VO's estimate. Chosen on val trajectories of the heuristic
-    planner, where the VO was the wrong one at most gated steps (README "Odometry"). False: the VO's estimate at
-    once (the behaviour before the retry)."""
+    planner, where the VO was the wrong one at most gated steps (docs/EXPERIMENTS.md, "Odometry"). False: the VO's
+    estimate at once."""
     collision_sd_m: float = 0.1
     """A collision stops a MOVE_FORWARD anywhere between 0 and forward_m: this sd along the heading is added in
     quadrature to the action-mean prior's (the actuation noise alone does not expect it) and to the gate of the

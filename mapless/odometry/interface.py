@@ -1,8 +1,11 @@
 """The odometry seam: what the agent, ``vo eval`` and drift evaluation call to localize (DESIGN.md "Odometry").
 
 An odometry sees the observation before a step, the one after it and the action, and returns the step's planar
-egomotion with, where it knows it, a covariance. Implementations: ``mapless.odometry.geometric`` (depth ICP with
-the action's mean motion as prior; and ICP fused with another odometry's estimate).
+egomotion with, where it knows it, a covariance. Implementations: ``TrueOdometry``
+(``mapless.odometry.ground_truth``: the env's true egomotion, for the ground-truth-localization agent),
+``LearnedOdometry`` (``mapless.odometry.learned``: the VO model, with its checkpoint's error model),
+``GeometricOdometry`` (``mapless.odometry.geometric``: depth ICP with the action's mean motion as prior) and
+``FusedOdometry`` (the same module: ICP started from and regularised by another odometry's estimate).
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ class OdometryEstimate:
 
     ``motion``: (4,) float64 (dx, dy=0, dz, dyaw), metres and radians, the pose after the step in the agent frame
     before it (``mapless.geometry``); ``covariance``: (3, 3) float64 over (dx, dz, dyaw), or None where unknown;
-    ``status``: how it was made: 'icp', 'prior' (the prior itself: an estimator that has no measurement) or
-    'prior:<reason>' when the ICP fell back to its prior ('few_points', 'diverged', 'gate'), prefixed by
-    'action:' where a fused odometry's prior was unusable (not finite) and the action prior stood in.
+    ``status``: how it was made: 'true' (the env's egomotion), 'learned' (the VO's estimate), 'icp', 'retry:icp'
+    (a fused odometry's ICP run again from the VO's estimate after its gate rejected the first, and accepted),
+    'prior' (the prior itself: an estimator that has no measurement) or 'prior:<reason>' when the ICP fell back to
+    its prior ('few_points', 'diverged', 'gate'), prefixed by 'action:' where a fused odometry's prior was unusable
+    (not finite) and the action prior stood in.
     """
 
     motion: np.ndarray

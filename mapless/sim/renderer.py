@@ -403,8 +403,3 @@ class Renderer:
                     self._table, self._quad, self._background, self._tri, self._scene_prog, self._background_prog,
                     self._sensor_prog):
             obj.release()
-
-
-def vertical_fov_deg(camera: CameraConfig) -> float:
-    """Vertical field of view implied by square pixels: tan(vfov/2) = tan(hfov/2) * H / W."""
-    return math.degrees(2.0 * math.atan(math.tan(math.radians(camera.hfov_deg) / 2.0) * camera.height / camera.width))
