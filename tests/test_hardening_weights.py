@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -87,6 +88,14 @@ def test_nan_weights_do_not_evaluate(tmp_path, capsys):
     assert not (tmp_path / "r.json").exists()
 
 
+def _reader(kind: str, bad: Path, raw: bytearray):
+    """Write the damaged bytes ``raw`` to ``bad``; the loader of ``kind`` and the error it raises."""
+    bad.write_bytes(bytes(raw))
+    if kind == "policy":
+        return load_policy_checkpoint, PolicyCheckpointError
+    return load_vo_checkpoint, CheckpointError
+
+
 @pytest.mark.parametrize("kind", ["policy", "vo"])
 def test_a_flipped_byte_in_the_weights_is_caught_by_the_content_hash(kind, tmp_path):
     """A copy of ``vo_cpu.pt`` with one flipped byte once loaded: the hash written at save now catches it."""
@@ -100,12 +109,9 @@ def test_a_flipped_byte_in_the_weights_is_caught_by_the_content_hash(kind, tmp_p
     at = bytes(raw).find(needle)
     assert at > 0  # the tensor's bytes as stored
     raw[at + 7] ^= 0x10
-    bad = tmp_path / "bad.pt"
-    bad.write_bytes(bytes(raw))
-    load = load_policy_checkpoint if kind == "policy" else load_vo_checkpoint
-    error = PolicyCheckpointError if kind == "policy" else CheckpointError
+    load, error = _reader(kind, tmp_path / "bad.pt", raw)
     with pytest.raises(error, match="do not match the content hash"):
-        load(bad)
+        load(tmp_path / "bad.pt")
     load(good)  # the intact copy loads
 
 
@@ -122,12 +128,9 @@ def test_a_flipped_byte_in_the_config_is_caught_by_the_metadata_hash(kind, tmp_p
     at = bytes(raw).find(b"G" + struct.pack(">d", value))  # pickle's BINFLOAT opcode and the double
     assert at > 0
     raw[at + 1] ^= 0x01  # the exponent's top byte: a very different value
-    bad = tmp_path / "bad.pt"
-    bad.write_bytes(bytes(raw))
-    load = load_policy_checkpoint if kind == "policy" else load_vo_checkpoint
-    error = PolicyCheckpointError if kind == "policy" else CheckpointError
+    load, error = _reader(kind, tmp_path / "bad.pt", raw)
     with pytest.raises(error, match="config or other entries do not match the content hash"):
-        load(bad)
+        load(tmp_path / "bad.pt")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a VO without an error model warns; not this test's concern
         load(good)
