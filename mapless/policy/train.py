@@ -674,7 +674,8 @@ def check_oracle_scenes(config: Config, stage: str, episodes: list[Episode], sce
     for e in episodes:
         if parse_scene_id(e.scene_id) is None:
             by_scene.setdefault(e.scene_id, []).append(e)
-    for sid, scene_episodes in by_scene.items():
+    for sid, scene_episodes in tqdm(by_scene.items(), desc=f"{who}: mesh scenes checked", unit="scene",
+                                    file=sys.stderr, disable=len(by_scene) < 2):  # prepared once, then cached
         try:
             scene = load_scene(sid, config, scenes_dir=scenes_dir, floor_y=scene_episodes[0].start_position[1],
                                scene_cache=scene_cache)
