@@ -8,7 +8,10 @@ for ``--steps`` env steps; the recipes differ only in the added terms:
 * ``aux``: ``--aux inverse_dynamics,temporal_distance,cpc_a`` (weight 0.1 each);
 * ``teacher``: ``--teacher planner``, weight 0.5 annealed linearly to 0 over the first two thirds of the steps;
 * ``both``: the two together;
-* ``blind``: plain PPO with the depth input zeroed (how much the encoder contributes; not in the default grid).
+* ``blind``: plain PPO with the depth input zeroed (how much the encoder contributes; not in the default grid);
+* ``teacher_light`` / ``teacher_oracle``: the teacher at a tenth of the weight (0.05), the planner's or the
+  shortest-path follower's (not in the default grid: the follow-up once the 0.5-weight planner teacher pulled val
+  SPL from 0.67 to 0.47 in 50k steps, its argmax agreeing with the planner on 45 % of the student's states).
 
 Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume continues bit for bit), its weights are
 exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
@@ -37,6 +40,8 @@ RECIPES = {
     "teacher": ["--teacher", "planner", "--teacher-coef", "0.5"],
     "both": ["--aux", "inverse_dynamics,temporal_distance,cpc_a", "--teacher", "planner", "--teacher-coef", "0.5"],
     "blind": ["--blind"],
+    "teacher_light": ["--teacher", "planner", "--teacher-coef", "0.05"],
+    "teacher_oracle": ["--teacher", "oracle", "--teacher-coef", "0.05"],
 }
 COMMON = ["--stage", "ppo", "--lr", "1e-4", "--terminal-reward", "spl", "--checkpoint-every", "10"]
 STEPS_PER_UPDATE = 6 * 64
@@ -153,7 +158,8 @@ def plot(result: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black"}
+    colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black",
+               "teacher_light": "tab:red", "teacher_oracle": "tab:purple"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for name, points in result["runs"].items():
         recipe, seed = name.rsplit("-s", 1)
