@@ -93,7 +93,7 @@ def train_grid(args: argparse.Namespace) -> int:
     evaluate(evaluate_start, args.val_episodes)
     total_updates = math.ceil(args.steps / STEPS_PER_UPDATE)
     every = max(1, args.snapshot_steps // STEPS_PER_UPDATE)
-    marks = list(range(every, total_updates, every)) + [total_updates]
+    marks = [m for m in range(every, total_updates, every) if total_updates - m >= every // 2] + [total_updates]
     for seed in args.seeds:
         for recipe in args.recipes:
             run_dir = out / f"{recipe}-s{seed}"
@@ -167,15 +167,19 @@ def plot(result: dict, path: str) -> None:
         xs = [0] * len(start) + [p["env_steps"] for p in points]
         for ax, key in zip(axes, ("spl", "success")):
             ys = [p[key] for p in start + points]
-            ax.plot(xs, ys, color=colours.get(recipe, "black"), linestyle="-" if seed == "0" else "--",
-                    marker="o", markersize=3, label=f"{recipe} (seed {seed})")
+            low = [p[f"{key}_ci"][0] for p in start + points]
+            high = [p[f"{key}_ci"][1] for p in start + points]
+            colour = colours.get(recipe, "black")
+            ax.plot(xs, ys, color=colour, linestyle="-" if seed == "0" else "--", marker="o", markersize=3,
+                    label=f"{recipe} (seed {seed})")
+            ax.fill_between(xs, low, high, color=colour, alpha=0.12, linewidth=0)
     for ax, key in zip(axes, ("val SPL", "val Success")):
         ax.set_xlabel("PPO env steps from the shipped policy")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     n = result["start"]["episodes"] if result["start"] else "?"
-    fig.suptitle(f"PPO recipes on {n} val episodes, ground-truth localization")
+    fig.suptitle(f"PPO recipes on {n} val episodes, ground-truth localization (bands: 95 % intervals)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
