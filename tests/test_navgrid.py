@@ -631,7 +631,7 @@ def _boundary_distance(grid, q, n):
 
 def clearance_table(cfg=CFG):
     """{angle: (min, max)} over the 20 offsets, 4 walls and 5 points along each wall of the distance from the
-    wall surface to the navigable boundary, metres (also printed in the issue's closing note)."""
+    wall surface to the navigable boundary, metres."""
     out = {}
     for angle in CLEARANCE_ANGLES_DEG:
         ds = []
@@ -645,7 +645,7 @@ def clearance_table(cfg=CFG):
 
 
 def test_clearance_is_exact_at_every_grid_offset_and_wall_angle():
-    """The navigable area ends 0.20 m from the wall surface (to 1 mm; the issue asks +-1 cm) for 20 offsets of
+    """The navigable area ends 0.20 m from the wall surface (to 1 mm; the brief asks +-1 cm) for 20 offsets of
     the room against the 5 cm grid and walls at 0, 15, 30, 37.3 and 45 deg (the cell-counting erosion this
     replaces gave 0.1525-0.200 m)."""
     for angle, (lo, hi) in clearance_table().items():
