@@ -123,6 +123,12 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     cannot be read, holds pickled code, is corrupt or truncated, is not of format ``fmt``, lacks ``required``
     keys, fails a content hash or holds a config an upgrade cannot read; its config is upgraded to today's names
     (``mapless.config.upgrade_config_dict``). ``kind`` names the checkpoint in messages ('VO', 'policy')."""
+    return check_checkpoint(load_raw(path, error), path, fmt, required, kind, error)
+
+
+def load_raw(path: str | Path, error: type[CheckpointError] = CheckpointError) -> Any:
+    """What ``torch.load(path, weights_only=True)`` gives, on CPU; ``error`` naming the file when it cannot be read,
+    holds pickled code, or is corrupt or truncated. Nothing is checked: ``check_checkpoint`` does that."""
     path = Path(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -135,6 +141,12 @@ def load_checkpoint(path: str | Path, fmt: str, required: Iterable[str], kind: s
     except (RuntimeError, EOFError, KeyError, ValueError) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise error(f"{path}: corrupt or truncated checkpoint ({reason})") from err
+    return state
+
+
+def check_checkpoint(state: Any, path: str | Path, fmt: str, required: Iterable[str], kind: str,
+                     error: type[CheckpointError] = CheckpointError) -> dict[str, Any]:
+    """``load_checkpoint``'s checks and config upgrade on a state ``load_raw`` read from ``path``."""
     if not isinstance(state, dict) or state.get("format") != fmt:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise error(f"{path}: not a mapless {kind} checkpoint (format {found!r}, expected {fmt!r})")

@@ -23,6 +23,7 @@ from typing import Any
 
 from mapless import __version__
 from mapless.config import PRESETS, Config, EpisodeGenConfig, get_preset
+from mapless.checkpoints import shipped_path
 from mapless.errors import MaplessError
 from mapless.names import (
     AGENT_KINDS,
@@ -380,13 +381,6 @@ def _write_keeping(value: dict[str, Any], path: str) -> None:
                            f"{fallback}") from err
 
 
-def shipped_checkpoint(kind: str) -> Path | None:
-    """``mapless.checkpoints.shipped_path``: the shipped checkpoint of ``kind``, or None if this install has none."""
-    from mapless.checkpoints import shipped_path
-
-    return shipped_path(kind)
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     from mapless.agent import AgentSpec
     from mapless.eval.demo import run_demo
@@ -684,7 +678,7 @@ def cmd_policy_curves(args: argparse.Namespace) -> int:
 def cmd_bench_odometry(args: argparse.Namespace) -> int:
     from mapless.bench.odometry import bench_odometry
 
-    checkpoint = args.checkpoint or shipped_checkpoint("vo")
+    checkpoint = args.checkpoint or shipped_path("vo")
     if checkpoint is None:
         raise MaplessError("bench odometry needs --checkpoint (this install ships no VO checkpoint)")
     result = bench_odometry(checkpoint, args.data, split=args.split, pairs=args.pairs, warmup=args.warmup,

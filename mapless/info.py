@@ -11,34 +11,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import torch
-
-from mapless.checkpoint import CheckpointError
-from mapless.policy.model import CHECKPOINT_FORMAT as POLICY_FORMAT
-from mapless.policy.model import read_policy_checkpoint
+from mapless.checkpoint import CheckpointError, check_checkpoint, load_raw
+from mapless.policy.model import POLICY_CHECKPOINT
 from mapless.vo.error_model import describe, stored_error_model
-from mapless.vo.model import CHECKPOINT_FORMAT as VO_FORMAT
-from mapless.vo.model import read_vo_checkpoint
+from mapless.vo.model import VO_CHECKPOINT
 
 
 def checkpoint_info(path: str | Path) -> dict[str, Any]:
     """The description of the checkpoint at ``path`` (see the module docstring); CheckpointError naming the file
     when it is neither kind or cannot be read."""
     path = Path(path)
-    try:
-        fmt = torch.load(path, map_location="cpu", weights_only=True).get("format")
-    except Exception:  # the readers below give the precise reason
-        fmt = None
-    if fmt == POLICY_FORMAT:
-        state, kind = read_policy_checkpoint(path), "policy"
-    elif fmt == VO_FORMAT:
-        state, kind = read_vo_checkpoint(path), "vo"
-    else:
-        try:
-            read_vo_checkpoint(path)
-        except CheckpointError as err:
-            raise CheckpointError(f"{err} (nor a policy checkpoint)") from None
-        raise CheckpointError(f"{path}: not a mapless VO or policy checkpoint")
+    raw = load_raw(path)
+    fmt = raw.get("format") if isinstance(raw, dict) else None
+    kinds = {VO_CHECKPOINT.format: ("vo", VO_CHECKPOINT), POLICY_CHECKPOINT.format: ("policy", POLICY_CHECKPOINT)}
+    if fmt not in kinds:
+        raise CheckpointError(f"{path}: not a mapless VO or policy checkpoint (format {fmt!r})")
+    kind, spec = kinds[fmt]
+    state = check_checkpoint(raw, path, spec.format, spec.keys, spec.name, spec.error)
     config = state["config"]
     info: dict[str, Any] = {"file": str(path), "kind": kind, "format": fmt, "preset": config.get("name"),
                             "model_sha256": state.get("model_sha256"), "meta_sha256": state.get("meta_sha256"),

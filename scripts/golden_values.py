@@ -16,7 +16,7 @@ import argparse
 import torch
 
 from mapless.agent import AgentSpec
-from mapless.cli import shipped_checkpoint
+from mapless.checkpoints import shipped_path
 from mapless.config import CPU
 from mapless.eval.runner import evaluate_agent
 from mapless.task.episodes import generate_split_episodes
@@ -24,8 +24,8 @@ from mapless.task.episodes import generate_split_episodes
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", default=str(shipped_checkpoint("policy")))
-    parser.add_argument("--vo", default=str(shipped_checkpoint("vo")))
+    parser.add_argument("--policy", default=str(shipped_path("policy")))
+    parser.add_argument("--vo", default=str(shipped_path("vo")))
     args = parser.parse_args()
     torch.set_num_threads(1)
     episodes = generate_split_episodes("test", 2, CPU)

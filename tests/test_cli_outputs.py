@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from mapless.atomic import TEMP_PREFIX
-from mapless.cli import main, shipped_checkpoint
+from mapless.checkpoints import shipped_path
+from mapless.cli import main
 
 
 def _one_error_line(capsys) -> str:
@@ -45,9 +46,9 @@ CASES = {
                                                              "1", "--out", str(t)], "is a folder"),
     "vo collect --out under a file": (lambda t, b: ["vo", "collect", "--preset", "tiny", "--pairs", "1", "--workers",
                                                      "0", "--out", str(b)], "a file is in the way of a folder"),
-    "vo export into a folder": (lambda t, b: ["vo", "export", str(shipped_checkpoint("vo")), str(t)],
+    "vo export into a folder": (lambda t, b: ["vo", "export", str(shipped_path("vo")), str(t)],
                                 "is a folder"),
-    "policy export under a file": (lambda t, b: ["policy", "export", str(shipped_checkpoint("policy")),
+    "policy export under a file": (lambda t, b: ["policy", "export", str(shipped_path("policy")),
                                                  str(b / "p.pt")], "is a file, not a folder"),
 }
 
@@ -113,7 +114,7 @@ def test_numeric_arguments_are_checked_before_any_work(argv, capsys):
 
 def test_an_odometry_that_needs_a_vo_checkpoint_without_one_fails_before_any_episode(tmp_path, capsys):
     policy = tmp_path / "p.pt"
-    assert main(["policy", "export", str(shipped_checkpoint("policy")), str(policy)]) == 0
+    assert main(["policy", "export", str(shipped_path("policy")), str(policy)]) == 0
     capsys.readouterr()
     assert main(["eval", "--agent", "vo", "--odometry", "fused", "--policy-checkpoint", str(policy),
                  "--episodes", "1"]) == 2
@@ -127,5 +128,5 @@ def test_a_bad_calibration_table_is_one_error_naming_the_file(tmp_path, capsys):
     table = tmp_path / "table.npy"
     np.save(table, np.zeros((3, 3), dtype=np.float32))
     assert main(["eval", "--agent", "vo", "--odometry", "geometric", "--policy-checkpoint",
-                 str(shipped_checkpoint("policy")), "--depth-calibration", str(table), "--episodes", "1"]) == 2
+                 str(shipped_path("policy")), "--depth-calibration", str(table), "--episodes", "1"]) == 2
     assert "table.npy" in _one_error_line(capsys)

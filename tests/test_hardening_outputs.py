@@ -114,10 +114,10 @@ def test_an_output_equal_to_an_input_is_refused_and_the_input_kept(tmp_path, epi
 def test_export_onto_its_own_checkpoint_is_refused(kind, tmp_path, capsys):
     import shutil
 
-    from mapless.cli import shipped_checkpoint
+    from mapless.checkpoints import shipped_path
 
     ckpt = tmp_path / "c.pt"
-    shutil.copy(shipped_checkpoint(kind), ckpt)
+    shutil.copy(shipped_path(kind), ckpt)
     before = ckpt.read_bytes()
     assert main([kind, "export", str(ckpt), str(ckpt)]) == 2
     (line,) = _errors(capsys)

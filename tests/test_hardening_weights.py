@@ -12,14 +12,15 @@ import pytest
 import torch
 
 from mapless.checkpoint import CheckpointError, DivergedError, save_checkpoint, weights_digest
-from mapless.cli import main, shipped_checkpoint
+from mapless.checkpoints import shipped_path
+from mapless.cli import main
 from mapless.config import TINY
 from mapless.policy.model import PolicyCheckpointError, load_policy_checkpoint
 from mapless.vo.model import load_vo_checkpoint
 
 
 def _state(kind: str) -> dict:
-    return torch.load(shipped_checkpoint(kind), map_location="cpu", weights_only=True)
+    return torch.load(shipped_path(kind), map_location="cpu", weights_only=True)
 
 
 def _one_error(capsys) -> str:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mapless.cli import shipped_checkpoint
+from mapless.checkpoints import shipped_path
 from mapless.config import CPU
 from mapless.policy.model import read_policy_checkpoint
 from mapless.vo.model import read_vo_checkpoint
@@ -47,8 +47,8 @@ def test_the_first_stages_run_at_tiny_scale_record_their_cpu_and_resume(tmp_path
 
 
 def test_the_cpu_preset_is_the_shipped_checkpoints_configuration():
-    vo = read_vo_checkpoint(shipped_checkpoint("vo"))["config"]  # configs upgraded to today's fields
-    policy = read_policy_checkpoint(shipped_checkpoint("policy"))["config"]
+    vo = read_vo_checkpoint(shipped_path("vo"))["config"]  # configs upgraded to today's fields
+    policy = read_policy_checkpoint(shipped_path("policy"))["config"]
     preset = CPU.to_dict()
     shipped_vo = {k: v for k, v in vo["vo"].items() if k != "refine"}  # refine: the recipe's second VO stage
     assert shipped_vo == {k: v for k, v in preset["vo"].items() if k in shipped_vo}

@@ -14,7 +14,7 @@ import torch
 from mapless.agent import AgentSpec
 from mapless.checkpoints import SHIPPED
 from mapless.errors import MaplessError
-from mapless.cli import shipped_checkpoint
+from mapless.checkpoints import shipped_path
 from mapless.config import CPU
 from mapless.eval.runner import evaluate_agent
 from mapless.policy.model import read_policy_checkpoint
@@ -38,7 +38,7 @@ LEARNED_VO_AGENT = [  # test-0-0, test-0-1: steps, collisions, SPL, final locali
 
 @pytest.mark.parametrize("kind", sorted(SHIPPED))
 def test_shipped_checkpoint_is_present_small_and_float16(kind):
-    path = shipped_checkpoint(kind)
+    path = shipped_path(kind)
     assert path is not None, f"mapless/checkpoints/{SHIPPED[kind]} is missing"
     assert path.stat().st_size <= MAX_BYTES
     state = read_vo_checkpoint(path) if kind == "vo" else read_policy_checkpoint(path)
@@ -62,7 +62,7 @@ def one_thread():
 
 
 def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_test_episodes, one_thread):
-    spec = AgentSpec("gt-policy", CPU, policy_checkpoint=shipped_checkpoint("policy"))
+    spec = AgentSpec("gt-policy", CPU, policy_checkpoint=shipped_path("policy"))
     result = evaluate_agent(spec, first_test_episodes, source="procedural apartment test", progress=False)
     got = [(e["steps"], e["collisions"], e["spl"]) for e in result.episodes]
     assert [e["episode_id"] for e in result.episodes] == ["test-0-0", "test-0-1"]
@@ -72,7 +72,7 @@ def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_
 
 @pytest.mark.slow
 def test_the_paper_agent_with_the_shipped_pair_navigates_as_measured(first_test_episodes, one_thread):
-    spec = AgentSpec("vo", CPU, policy_checkpoint=shipped_checkpoint("policy"), vo_checkpoint=shipped_checkpoint("vo"),
+    spec = AgentSpec("vo", CPU, policy_checkpoint=shipped_path("policy"), vo_checkpoint=shipped_path("vo"),
                      tta=True, odometry="learned")
     result = evaluate_agent(spec, first_test_episodes, source="procedural apartment test", progress=False)
     got = [(e["steps"], e["collisions"], e["spl"], e["localization_error_m"]) for e in result.episodes]

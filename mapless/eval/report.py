@@ -488,15 +488,15 @@ def beyond_table(results: list[dict[str, Any]]) -> Table:
 
 
 def _skipped(results: list[dict[str, Any]], tables: list[Table]) -> list[dict[str, Any]]:
-    """Every input in no table's rows, with the tables' notes that name it (its reasons)."""
+    """Every input in no table's rows, with the reasons of the tables' "skipped FILE: reason" notes on it."""
     placed = {f for t in tables for row in t.data for f in row["files"]}
     notes = [n for t in tables for n in t.notes]
     out = []
     for i, r in enumerate(results):
         name = _name(r, i)
         if name not in placed:
-            reasons = sorted({n.split(": ", 1)[1] if n.startswith(("skipped ", "not in ")) and ": " in n else n
-                              for n in notes if name in n})
+            prefix = f"skipped {name}: "
+            reasons = sorted({n[len(prefix):] for n in notes if n.startswith(prefix)})
             out.append({"file": name, "reasons": reasons or ["fits no table"]})
     return out
 

@@ -199,12 +199,16 @@ def measure_error_model(checkpoint: str | Path, data: str | Path, out: str | Pat
     """Measure a VO checkpoint's error model (``mapless.vo.error_model``) on the collected pairs ``data/split``
     (the first ``max_pairs``, whole shards), with and without TTA, and write a copy of the checkpoint holding it as
     ``error_model`` to ``out`` (atomically; the weights unchanged). Returns the error model."""
+    import warnings
+
     from mapless.checkpoint import save_checkpoint
     from mapless.vo import error_model
-    from mapless.vo.model import read_vo_checkpoint
+    from mapless.vo.model import read_vo_checkpoint, vo_from_state
 
     state = read_vo_checkpoint(checkpoint)
-    model, config = _quiet_load(checkpoint)
+    with warnings.catch_warnings():  # no error model yet is why we are here: not worth a warning
+        warnings.simplefilter("ignore")
+        model, config = vo_from_state(state, checkpoint)
     pairs = PairShardDataset(data, split, config=config, shuffle_buffer=1, max_pairs=max_pairs)
     plain = evaluate_vo(model, pairs, progress=progress)
     ensembled = evaluate_vo(model, pairs, tta=True, progress=progress)
@@ -214,15 +218,6 @@ def measure_error_model(checkpoint: str | Path, data: str | Path, out: str | Pat
     state["error_model"] = error_model.from_metrics(plain, ensembled, measured_on)
     save_checkpoint(Path(out), state)
     return state["error_model"]
-
-
-def _quiet_load(checkpoint: str | Path) -> tuple[Any, Config]:
-    """``load_vo_checkpoint`` without its missing-error-model warning (the caller is measuring one)."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_vo_checkpoint(checkpoint)
 
 
 def _odometry(name: str, model: Any, config: Config, tta: bool, calibration: DepthCalibration) -> Any:

@@ -486,9 +486,9 @@ def check_policy_run(config: Config, stage: str, out_dir: str | Path, *, resume:
 
 
 def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo, *, resume: bool,
-                      init: str | Path | None) -> tuple[_PolicyRun, bool]:
-    """Build (or restore from ``out_dir/last.pt``) the run; returns it and whether it resumed. Every check runs
-    before anything is written."""
+                      init: str | Path | None, episodes: list[Episode], digest: str) -> tuple[_PolicyRun, bool]:
+    """Build (or restore from ``out_dir/last.pt``) the run on ``episodes`` (``digest``: their
+    ``episodes_digest``); returns it and whether it resumed. Every check runs before anything is written."""
     tc, last_path = config.policy_train, out_dir / "last.pt"
     state, init_state = check_policy_run(config, stage, out_dir, resume=resume, init=init)
     _use_threads(tc.torch_threads)
@@ -518,27 +518,29 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     saved = state.get("collection") if state is not None else None
     run = _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
                      env_steps, aux=aux, ddp_aux=ddp_aux, saved_collection=saved if isinstance(saved, dict) else None)
-    run.provenance_stages = (stages_of(state)[:-1], stages_of(state)[-1]) if stages_of(state) else (
-        stages_of(init_state) if state is None else [], {"pending": {"init": init_reference(init, init_state)}})
+    run.provenance_stages = _provenance_stages(config, stage, info, state, init, init_state, episodes, digest)
     return run, state is not None
 
 
-def _stage_record(run: _PolicyRun, episodes: list[Episode], digest: str) -> None:
-    """Complete this run's provenance stage once its training episodes are known (a resumed run keeps its own)."""
-    earlier, current = run.provenance_stages
-    if "pending" not in current:
-        return
-    tc, config = run.config.policy_train, run.config
-    options = {"lr": tc.lr if run.stage == "ppo" else tc.il_lr, "linear_lr_decay": tc.linear_lr_decay,
-               "terminal_reward": config.task.terminal_reward_measure, "expert": stage_expert(tc, run.stage),
+def _provenance_stages(config: Config, stage: str, info: DistInfo, state: dict[str, Any] | None,
+                       init: str | Path | None, init_state: dict[str, Any] | None, episodes: list[Episode],
+                       digest: str) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """(earlier stages, this run's stage): a resumed run keeps its checkpoint's; a new one takes its init's stages
+    and describes itself (data: the training episodes; the options that set the stage apart)."""
+    saved = stages_of(state)
+    if saved:
+        return saved[:-1], saved[-1]
+    tc = config.policy_train
+    options = {"lr": tc.lr if stage == "ppo" else tc.il_lr, "linear_lr_decay": tc.linear_lr_decay,
+               "terminal_reward": config.task.terminal_reward_measure, "expert": stage_expert(tc, stage),
                "teacher": tc.teacher, "teacher_coef": tc.teacher_coef, "teacher_anneal_steps": tc.teacher_anneal_steps,
                "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef, "goal_noise_fraction": tc.goal_noise_fraction,
-               "blind": tc.blind, "num_envs": tc.num_envs, "world_size": run.info.world_size}
+               "blind": tc.blind, "num_envs": tc.num_envs, "world_size": info.world_size}
     data = {"split": "train", "episodes": len(episodes), "scenes": len({e.scene_id for e in episodes}),
             "episodes_sha256": digest}
-    record = provenance_stage(f"policy {run.stage}", preset=config.name, seed=tc.seed, data=data,
-                              init=current["pending"]["init"], options=options)
-    run.provenance_stages = (earlier, record)
+    current = provenance_stage(f"policy {stage}", preset=config.name, seed=tc.seed, data=data,
+                               init=init_reference(init, init_state), options=options)
+    return stages_of(init_state) if state is None else [], current
 
 
 def build_aux_heads(config: Config) -> AuxiliaryHeads | None:
@@ -601,28 +603,27 @@ def episodes_digest(episodes: list[Episode]) -> str:
     return digest.hexdigest()
 
 
-def _start_collection(run: _PolicyRun, envs: VectorPointNavEnv, digest: str, resumed: bool,
+def _start_collection(run: _PolicyRun, envs: VectorPointNavEnv, saved: dict[str, Any] | None, why_not: str | None,
                       ) -> tuple[Collector, deque[tuple[Rollout, torch.Tensor]], deque[dict[str, Any]]]:
     """The collector, imitation buffer and recent episodes: where the checkpoint left them (bit for bit), or fresh
-    (a new run, or a checkpoint without the state, resumed on fresh episodes past those already seen)."""
+    (a new run, or, with ``why_not``, a checkpoint without the state resumed on fresh episodes past those already
+    seen). ``saved, why_not``: ``_resumable_collection``'s answer."""
     tc = run.config.policy_train
     collector = Collector(envs, run.model, run.config, run.info.device, run.generator)
     buffer: deque[tuple[Rollout, torch.Tensor]] = deque(maxlen=tc.il_buffer_rollouts)
     recent: deque[dict[str, Any]] = deque(maxlen=100)
-    saved, why_not = _resumable_collection(run, digest, resumed)
     if saved is not None:
         _restore_collection(saved, collector, buffer, recent)
     else:
-        if resumed:
+        if why_not is not None:
             run.run_log.event("inexact_resume", update=run.update, reason=why_not)
         collector.reset(seed=tc.seed + 1000 * run.info.rank + 7919 * run.update)
     return collector, buffer, recent
 
 
-def _resumable_collection(run: _PolicyRun, digest: str, resumed: bool = True,
-                          ) -> tuple[dict[str, Any] | None, str | None]:
+def _resumable_collection(run: _PolicyRun, digest: str, resumed: bool) -> tuple[dict[str, Any] | None, str | None]:
     """This rank's saved collection state when the run resumes a checkpoint holding one for its envs, else
-    (None, why)."""
+    (None, why; why is None for a run that does not resume)."""
     if not resumed:
         return None, None
     saved, tc = run.saved_collection, run.config.policy_train
@@ -733,7 +734,9 @@ def train_policy(
     run = envs = None
     stop = StopRequest()
     try:
-        run, resumed = _start_policy_run(config, stage, out_dir, info, resume=resume, init=init)
+        digest = episodes_digest(episodes)
+        run, resumed = _start_policy_run(config, stage, out_dir, info, resume=resume, init=init, episodes=episodes,
+                                         digest=digest)
         budget = stage_budget(config, stage)
         run.run_log.event("resume" if resumed else "start", stage=stage, update=run.update, env_steps=run.env_steps,
                           world_size=info.world_size, init=None if init is None else str(init),
@@ -741,9 +744,9 @@ def train_policy(
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
         check_oracle_scenes(config, stage, episodes, scenes_dir, scene_cache)
-        _stage_record(run, episodes, digest := episodes_digest(episodes))
-        envs = _make_envs(run, episodes, scenes_dir, scene_cache, _resumable_collection(run, digest, resumed)[0])
-        collector, buffer, recent = _start_collection(run, envs, digest, resumed)
+        saved, why_not = _resumable_collection(run, digest, resumed)
+        envs = _make_envs(run, episodes, scenes_dir, scene_cache, saved)
+        collector, buffer, recent = _start_collection(run, envs, saved, why_not)
         store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None
         bar = tqdm(total=budget, initial=min(run.env_steps, budget), unit="step", file=sys.stderr,
                    disable=not (progress and info.is_main), desc=f"policy {stage}", dynamic_ncols=True)

@@ -400,9 +400,8 @@ def _complete_error_models(run: _Run, val_data: Any) -> None:
     the model of its epoch, not the last one). Rank 0 alone, on every val pair (the files are its own)."""
     if not run.info.is_main:
         return
-    tc = run.config.vo_train
-    kwargs = {"batch_size": tc.batch_size, "num_workers": tc.num_workers, "rotation_weight": tc.rotation_weight,
-              "distributed": False}
+    kwargs = {**_eval_kwargs(run.config.vo_train), "distributed": False}
+    measured: dict[str, dict[str, Any]] = {}  # by model_sha256: best.pt and last.pt often hold the same weights
     for path in (run.best_path, run.last_path):
         if not path.exists():
             continue
@@ -410,21 +409,27 @@ def _complete_error_models(run: _Run, val_data: Any) -> None:
         stored = state.get("error_model")
         if stored is not None and stored.get("tta") is not None:
             continue
-        model = VOModel.from_config(run.config).to(run.info.device)
-        load_weights(model, state["model"], path, "VO model")
-        plain = evaluate_vo(model, val_data, tta=False, **kwargs)
-        ensembled = evaluate_vo(model, val_data, tta=True, **kwargs)
-        measured = {**_measured_on(run, plain), "step": state["step"]}
-        state["error_model"] = error_model.from_metrics(plain, ensembled, measured)
+        digest = state["model_sha256"]
+        if digest not in measured:
+            model = VOModel.from_config(run.config).to(run.info.device)
+            load_weights(model, state["model"], path, "VO model")
+            plain = evaluate_vo(model, val_data, tta=False, **kwargs)
+            ensembled = evaluate_vo(model, val_data, tta=True, **kwargs)
+            measured[digest] = error_model.from_metrics(plain, ensembled,
+                                                        {**_measured_on(run, plain), "step": state["step"]})
+        state["error_model"] = measured[digest]
         save_checkpoint(path, state)
-    if run.last_path.exists():
-        run.extra["error_model"] = read_vo_checkpoint(run.last_path).get("error_model")
+
+
+def _eval_kwargs(tc: Any) -> dict[str, Any]:
+    """``evaluate_vo``'s settings of a run: its batch, loader workers and loss weighting."""
+    return {"batch_size": tc.batch_size, "num_workers": tc.num_workers, "rotation_weight": tc.rotation_weight}
 
 
 def _validate_epoch(run: _Run, val_data: Any) -> None:
     """Validate the finished epoch, keep the best checkpoint, count towards early stopping, checkpoint."""
     tc, p = run.config.vo_train, run.progress
-    kwargs = {"batch_size": tc.batch_size, "num_workers": tc.num_workers, "rotation_weight": tc.rotation_weight}
+    kwargs = _eval_kwargs(tc)
     metrics = evaluate_vo(run.model, val_data, tta=False, **kwargs)
     if tc.val_tta:
         metrics["tta"] = evaluate_vo(run.model, val_data, tta=True, **kwargs)
