@@ -440,6 +440,8 @@ class _PolicyRun:
     """The resumed checkpoint's ``collection`` entry (None when starting, or for checkpoints written before it)."""
     env_offset: int = 0
     """The episode rotation the envs were built with (``shard_episodes``), kept in the checkpoint."""
+    episodes_sha256: str = ""
+    """``episodes_digest`` of the training episodes (a saved collection resumes only on the same list)."""
     provenance_stages: tuple[list[dict[str, Any]], dict[str, Any]] | None = None
     """(earlier stages, this run's stage) of the checkpoints' ``provenance`` (``mapless.provenance``)."""
 
@@ -486,9 +488,9 @@ def check_policy_run(config: Config, stage: str, out_dir: str | Path, *, resume:
 
 
 def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo, *, resume: bool,
-                      init: str | Path | None, episodes: list[Episode], digest: str) -> tuple[_PolicyRun, bool]:
-    """Build (or restore from ``out_dir/last.pt``) the run on ``episodes`` (``digest``: their
-    ``episodes_digest``); returns it and whether it resumed. Every check runs before anything is written."""
+                      init: str | Path | None, episodes: list[Episode]) -> tuple[_PolicyRun, bool]:
+    """Build (or restore from ``out_dir/last.pt``) the run on ``episodes``; returns it and whether it resumed.
+    Every check runs before anything is written."""
     tc, last_path = config.policy_train, out_dir / "last.pt"
     state, init_state = check_policy_run(config, stage, out_dir, resume=resume, init=init)
     _use_threads(tc.torch_threads)
@@ -518,7 +520,9 @@ def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo,
     saved = state.get("collection") if state is not None else None
     run = _PolicyRun(config, stage, info, model, ddp_model, optimizer, generator, run_log, last_path, update,
                      env_steps, aux=aux, ddp_aux=ddp_aux, saved_collection=saved if isinstance(saved, dict) else None)
-    run.provenance_stages = _provenance_stages(config, stage, info, state, init, init_state, episodes, digest)
+    run.episodes_sha256 = episodes_digest(episodes)
+    run.provenance_stages = _provenance_stages(config, stage, info, state, init, init_state, episodes,
+                                               run.episodes_sha256)
     return run, state is not None
 
 
@@ -621,7 +625,7 @@ def _start_collection(run: _PolicyRun, envs: VectorPointNavEnv, saved: dict[str,
     return collector, buffer, recent
 
 
-def _resumable_collection(run: _PolicyRun, digest: str, resumed: bool) -> tuple[dict[str, Any] | None, str | None]:
+def _resumable_collection(run: _PolicyRun, resumed: bool) -> tuple[dict[str, Any] | None, str | None]:
     """This rank's saved collection state when the run resumes a checkpoint holding one for its envs, else
     (None, why; why is None for a run that does not resume)."""
     if not resumed:
@@ -634,7 +638,7 @@ def _resumable_collection(run: _PolicyRun, digest: str, resumed: bool) -> tuple[
     if saved["world_size"] != run.info.world_size or saved["num_envs"] != tc.num_envs:
         return None, (f"it was written by {saved['world_size']} rank(s) x {saved['num_envs']} envs, this run has "
                       f"{run.info.world_size} x {tc.num_envs}")
-    if saved["episodes_sha256"] != digest:
+    if saved["episodes_sha256"] != run.episodes_sha256:
         return None, "its training episodes differ from this run's"
     return saved["ranks"][run.info.rank], None
 
@@ -734,9 +738,7 @@ def train_policy(
     run = envs = None
     stop = StopRequest()
     try:
-        digest = episodes_digest(episodes)
-        run, resumed = _start_policy_run(config, stage, out_dir, info, resume=resume, init=init, episodes=episodes,
-                                         digest=digest)
+        run, resumed = _start_policy_run(config, stage, out_dir, info, resume=resume, init=init, episodes=episodes)
         budget = stage_budget(config, stage)
         run.run_log.event("resume" if resumed else "start", stage=stage, update=run.update, env_steps=run.env_steps,
                           world_size=info.world_size, init=None if init is None else str(init),
@@ -744,7 +746,7 @@ def train_policy(
         if run.env_steps >= budget or (max_updates is not None and run.update >= max_updates):
             return _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, [], None)
         check_oracle_scenes(config, stage, episodes, scenes_dir, scene_cache)
-        saved, why_not = _resumable_collection(run, digest, resumed)
+        saved, why_not = _resumable_collection(run, resumed)
         envs = _make_envs(run, episodes, scenes_dir, scene_cache, saved)
         collector, buffer, recent = _start_collection(run, envs, saved, why_not)
         store = dist.PrefixStore("ddppo", info.store) if info.world_size > 1 else None
@@ -791,7 +793,7 @@ def train_policy(
             signalled = stop.requested(info.world_size, info.device)
             if (run.update % tc.checkpoint_every == 0 or run.env_steps >= budget or run.update == max_updates
                     or signalled):
-                run.save(_collection_state(collector, buffer, recent, digest))
+                run.save(_collection_state(collector, buffer, recent, run.episodes_sha256))
         bar.close()
         summary = _summary(stage, run.update, run.env_steps, budget, run.last_path, info.is_main, list(recent), last,
                            stop.signal_name)
