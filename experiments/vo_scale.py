@@ -9,12 +9,15 @@ FCs, Flip, Adam at a constant lr, early stopping on the ``--data`` val pairs):
 * ``r50_all``: the paper's deeper encoder (ResNet-50, half width, bottleneck blocks) on every train pair;
 * ``r18w_all``: a wider ResNet-18 (full width, ``base_planes`` 64) on every train pair.
 
-Each run is evaluated at the end of its budget (``last.pt``; also ``best.pt``, the early-stopping choice, when an
-epoch ended inside the budget) on ``--eval-data``'s val pairs, with and without test-time ensembling; give a collection the runs did not validate on (another ``vo collect``
-seed) so that the model selection does not touch the reported numbers. Differences (each per seed and the mean):
-``data`` = r18_40k - r18_all, ``depth`` = r18_all - r50_all, ``width`` = r18_all - r18w_all, on forward-step
-translation MAE (cm) and turn rotation MAE (centi-rad), with TTA; positive = more data / the bigger encoder lowers
-the error (the paper's direction). Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
+Each run is evaluated at the end of its budget (``last.pt``) and at its early-stopping choice (``best.pt``, the
+lowest loss on ``--data``'s val pairs, when an epoch ended inside the budget) on ``--eval-data``'s val pairs, with
+and without test-time ensembling; give a collection the runs did not validate on (another ``vo collect`` seed) so
+that the model selection does not touch the reported numbers. Rows are compared at their early-stopping choice
+(``last`` where none): differences (per seed and averaged over the seeds, each with a 95 % interval over the
+evaluation pairs, paired: every model is measured on the same pairs) ``data`` = r18_40k - r18_all, ``depth`` =
+r18_all - r50_all, ``width`` = r18_all - r18w_all, on forward-step translation MAE (cm) and turn rotation MAE
+(centi-rad), with TTA; positive = more data / the bigger encoder lowers the error (the paper's direction).
+Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
 last.pt) and a run with an ``eval.json`` is skipped. Prints one JSON object.
 
     .venv/bin/python experiments/vo_scale.py --data outputs/vo_data300k --eval-data outputs/vo_val_fresh \\
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -33,7 +37,6 @@ from pathlib import Path
 
 from vo_ablation import (  # this folder's sibling script
     pooled_turns,
-    seed_differences,
     seed_list,
 )
 
@@ -58,6 +61,60 @@ def _errors(metrics: dict) -> dict[str, float]:
             "forward_rotation_crad": metrics["forward"]["rotation_crad"],
             "turn_translation_cm": pooled_turns(metrics, "translation_cm"),
             "turn_rotation_crad": pooled_turns(metrics, "rotation_crad")}
+
+
+HEADLINE = {"forward_translation_cm": (0, "translation_cm"), "turn_rotation_crad": ((1, 2), "rotation_crad")}
+"""The two errors Table 1's rows are compared on: (VO action indices of its pairs, per-pair error key)."""
+
+
+def _headline_pairs(pairs: dict) -> dict[str, list[float]]:
+    """Per-pair errors of the headline metrics: forward pairs' translation, turn pairs' rotation (data order)."""
+    out = {}
+    for name, (actions, key) in HEADLINE.items():
+        wanted = {actions} if isinstance(actions, int) else set(actions)
+        out[name] = [round(e, 4) for a, e in zip(pairs["action"], pairs[key]) if a in wanted]
+    return out
+
+
+def mean_interval(values: list[float]) -> dict[str, float]:
+    """Mean and its 95 % normal interval over ``values`` (the evaluation pairs)."""
+    n = len(values)
+    mean = statistics.fmean(values)
+    half = 1.96 * statistics.stdev(values) / math.sqrt(n) if n > 1 else math.nan
+    return {"mean": mean, "ci": [mean - half, mean + half], "pairs": n}
+
+
+def paired_difference(worse: dict[int, dict], better: dict[int, dict]) -> dict:
+    """``worse - better`` of each headline error on the same evaluation pairs: per seed and averaged over the seeds
+    (each pair's difference averaged over seeds first), each with a 95 % interval over the pairs. The interval
+    covers which pairs were drawn, not which training seed: ``holds_every_seed`` says whether the sign is the same
+    on every seed."""
+    out: dict = {"per_seed": {}, "mean_over_seeds": {}, "holds_every_seed": {}}
+    seeds = sorted(worse)
+    for seed in seeds:
+        out["per_seed"][seed] = {k: mean_interval([w - b for w, b in zip(worse[seed][k], better[seed][k])])
+                                 for k in HEADLINE}
+    for k in HEADLINE:
+        averaged = [statistics.fmean(values) for values in
+                    zip(*([w - b for w, b in zip(worse[s][k], better[s][k])] for s in seeds))]
+        out["mean_over_seeds"][k] = mean_interval(averaged)
+        out["holds_every_seed"][k] = all(out["per_seed"][s][k]["mean"] > 0 for s in seeds)
+    return out
+
+
+def _measure(model, data) -> dict:
+    """Errors with and without TTA, the headline errors' intervals and their per-pair values (with TTA)."""
+    plain = evaluate_vo(model, data, tta=False)
+    tta = evaluate_vo(model, data, tta=True, per_pair=True)
+    pairs = _headline_pairs(tta["pairs"])
+    return {"no_tta": _errors(plain), "tta": _errors(tta),
+            "tta_interval": {k: mean_interval(v) for k, v in pairs.items()}, "tta_pairs": pairs}
+
+
+def _without_pairs(result: dict) -> dict:
+    """A run's eval.json without its per-pair errors (the printed summary)."""
+    return {**result, **{w: {k: v for k, v in result[w].items() if k != "tta_pairs"}
+                         for w in ("last", "best") if result.get(w)}}
 
 
 def _rows(text: str) -> list[str]:
@@ -106,25 +163,29 @@ def run(args: argparse.Namespace) -> dict:
                     continue
                 model, _ = load_vo_checkpoint(path)
                 result["parameters"] = sum(p.numel() for p in model.parameters())
-                result[which] = {"step": steps[which],
-                                 "no_tta": _errors(evaluate_vo(model, reported, tta=False)),
-                                 "tta": _errors(evaluate_vo(model, reported, tta=True))}
+                result[which] = {"step": steps[which], **_measure(model, reported)}
             write_json(result, result_path)
             runs[(name, seed)] = result
 
+    def chosen(result: dict) -> dict:  # the early-stopping choice on --data's val pairs, else the budget's end
+        return result.get("best") or result["last"]
+
     def difference(worse: str, better: str) -> dict:
-        return seed_differences({seed: runs[(worse, seed)]["last"]["tta"] for seed in args.seeds},
-                                {seed: runs[(better, seed)]["last"]["tta"] for seed in args.seeds})
+        return paired_difference({seed: chosen(runs[(worse, seed)])["tta_pairs"] for seed in args.seeds},
+                                 {seed: chosen(runs[(better, seed)])["tta_pairs"] for seed in args.seeds})
 
     rows = {}
     for name in args.rows:
-        results = [runs[(name, s)] for s in args.seeds]
-        rows[name] = {mode: {k: statistics.mean(r["last"][mode][k] for r in results) for k in results[0]["last"][mode]}
-                      for mode in ("no_tta", "tta")}
+        results = [chosen(runs[(name, s)]) for s in args.seeds]
+        rows[name] = {"steps": [r["step"] for r in results],
+                      **{mode: {k: statistics.mean(r[mode][k] for r in results) for k in results[0][mode]}
+                         for mode in ("no_tta", "tta")},
+                      "tta_interval_per_seed": [r["tta_interval"] for r in results]}
     return {
         "benchmark": "vo_scale", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,
         "lr": args.lr, "data": str(args.data), "eval_data": str(args.eval_data or args.data),
-        "runs": list(runs.values()), "rows_mean_over_seeds": rows,
+        "runs": [_without_pairs(r) for r in runs.values()],
+        "rows_mean_over_seeds": rows,
         "differences_tta": {k: difference(*pair) for k, pair in DIFFERENCES.items()
                             if pair[0] in args.rows and pair[1] in args.rows},
     }

@@ -466,6 +466,10 @@ def test_per_action_mae_is_table_s1_on_hand_computed_values():
     weighted = evaluate_vo(_TableModel(table), data, batch_size=3, rotation_weight=10.0)
     assert weighted["loss"] == pytest.approx((1e-4 + (5e-4 + 10 * 1e-4) + 10 * 4e-4 + 1e-4) / 16, rel=1e-5)
     assert weighted["forward"] == m["forward"] and weighted["left"] == m["left"]  # the MAEs are unweighted
+    pairs = evaluate_vo(_TableModel(table), data, batch_size=3, per_pair=True)["pairs"]
+    assert pairs["action"] == [0, 0, 1, 2]  # VO action indices (forward, left, right), in the data's order
+    np.testing.assert_allclose(pairs["translation_cm"], [1.0, 3.0, 0.0, 1.0], atol=1e-5)
+    np.testing.assert_allclose(pairs["rotation_crad"], [0.0, 1.0, 2.0, 0.0], atol=1e-5)
     only_forward = evaluate_vo(_TableModel(table), data[:2])
     assert only_forward["right"]["count"] == 0 and np.isnan(only_forward["right"]["translation_cm"])
     assert only_forward["total"]["translation_cm"] == pytest.approx(2.0, abs=1e-5)

@@ -29,7 +29,7 @@ ACTION_NAMES = VO_ACTIONS
 @torch.no_grad()
 def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: int = 32,
                 num_workers: int = 0, progress: bool = False, rotation_weight: float = 1.0,
-                distributed: bool | None = None) -> dict[str, Any]:
+                distributed: bool | None = None, per_pair: bool = False) -> dict[str, Any]:
     """VO error on ``data`` (samples as in the module docstring), per action as Table S1 defines it.
 
     Returns ``{'loss': MSE over all 4 outputs (metres / radians; the dyaw term weighted by ``rotation_weight``,
@@ -42,7 +42,9 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     afterwards) on its parameters' device. Under torch.distributed each rank evaluates ``range(rank, n, world)``
     of map-style data (an iterable shards itself) and the sums are all-reduced, so every rank gets the full-set
     metrics (``distributed=False``: this process alone evaluates every pair). ``progress`` shows a bar of the pairs
-    evaluated on stderr (rank 0 only).
+    evaluated on stderr (rank 0 only). ``per_pair`` adds ``'pairs': {'action', 'translation_cm', 'rotation_crad'}``,
+    one list entry per pair in the data's order (the errors the means above average; for paired comparisons of two
+    models on the same pairs); not under torch.distributed.
     """
     module = model.module if isinstance(model, DistributedDataParallel) else model
     config = module.config
@@ -50,6 +52,9 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     if distributed is None:
         distributed = dist.is_available() and dist.is_initialized()
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    if per_pair and world > 1:
+        raise ValueError("evaluate_vo: per_pair errors are not gathered across ranks; evaluate in one process")
+    pairs: dict[str, list] = {"action": [], "translation_cm": [], "rotation_crad": []}
     indices = range(rank, len(data), world) if is_map_style(data) else None
     collate = partial(collate_pairs, modalities=config.modalities, size=(config.input_height, config.input_width))
     loader = make_loader(data, batch_size, collate, num_workers, indices, seed=0)
@@ -73,6 +78,10 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
             sums.index_add_(0, action, rows)
             e = err[:, [0, 2, 3]]
             moments.index_add_(0, action, (e[:, :, None] * e[:, None, :]).flatten(1))
+            if per_pair:
+                pairs["action"] += action.tolist()
+                pairs["translation_cm"] += (100.0 * rows[:, 1]).tolist()
+                pairs["rotation_crad"] += (100.0 * rows[:, 2]).tolist()
     finally:
         module.train(was_training)
         bar.close()
@@ -93,4 +102,6 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     total = int(sums[:, 0].sum().item())
     out["loss"] = sums[:, 3].sum().item() / (4 * total) if total else math.nan
     out["count"] = total
+    if per_pair:
+        out["pairs"] = pairs
     return out
