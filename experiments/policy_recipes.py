@@ -11,7 +11,11 @@ for ``--steps`` env steps; the recipes differ only in the added terms:
 * ``blind``: plain PPO with the depth input zeroed (how much the encoder contributes; not in the default grid);
 * ``teacher_light`` / ``teacher_oracle``: the teacher at a tenth of the weight (0.05), the planner's or the
   shortest-path follower's (not in the default grid: the follow-up once the 0.5-weight planner teacher pulled val
-  SPL from 0.67 to 0.47 in 50k steps, its argmax agreeing with the planner on 45 % of the student's states).
+  SPL from 0.67 to 0.47 in 50k steps, its argmax agreeing with the planner on 45 % of the student's states);
+* ``teacher_set``: the planner teacher at 0.5 with the same anneal, set-valued (``--teacher-margin 0.05``): it
+  accepts every motion within 5 cm of its best primitive, so near-ties are not pushed apart (at the shipped
+  policy's own states on 30 val episodes its argmax is the planner's action on 47 % of the steps and inside the
+  5 cm set on 62 %; the set holds 1.47 actions on average; not in the default grid).
 
 Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume continues bit for bit), its weights are
 exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
@@ -42,6 +46,7 @@ RECIPES = {
     "blind": ["--blind"],
     "teacher_light": ["--teacher", "planner", "--teacher-coef", "0.05"],
     "teacher_oracle": ["--teacher", "oracle", "--teacher-coef", "0.05"],
+    "teacher_set": ["--teacher", "planner", "--teacher-coef", "0.5", "--teacher-margin", "0.05"],
 }
 COMMON = ["--stage", "ppo", "--lr", "1e-4", "--terminal-reward", "spl", "--checkpoint-every", "10"]
 STEPS_PER_UPDATE = 6 * 64
@@ -159,7 +164,8 @@ def plot(result: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black",
-               "teacher_light": "tab:red", "teacher_oracle": "tab:purple"}
+               "teacher_light": "tab:red", "teacher_oracle": "tab:purple",
+               "teacher_set": "tab:brown"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for name, points in result["runs"].items():
         recipe, seed = name.rsplit("-s", 1)

@@ -781,6 +781,10 @@ COMMANDS = [
         config_arg("--teacher-anneal-steps", "policy_train.teacher_anneal_steps",
                    "env steps over which the weight moves linearly from --teacher-coef to --teacher-coef-end "
                    "(default 0: constant)", type=non_negative_int),
+        config_arg("--teacher-margin", "policy_train.teacher_margin_m",
+                   "set-valued teacher: it also accepts every motion whose best 'turns, then forward' primitive ends "
+                   "within this many metres of the best one, and the loss is -log of the policy's probability of "
+                   "that set (default 0: its one action)", type=non_negative_float),
         config_arg("--aux", "policy_train.aux_tasks",
                    f"auxiliary losses on the belief, comma-separated: {', '.join(AUX_TASKS)} (default: none)",
                    type=aux_task_list),

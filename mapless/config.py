@@ -585,6 +585,11 @@ class PolicyTrainConfig:
     """...annealed linearly to this over ``teacher_anneal_steps`` env steps of the stage, then kept."""
     teacher_anneal_steps: int = 0
     """Env steps of the anneal (0: the weight stays ``teacher_coef``)."""
+    teacher_margin_m: float = 0.0
+    """0: the teacher names one action (cross-entropy to it). > 0: a set-valued teacher: it accepts its own action
+    and every motion whose best "turns, then forward" primitive ends within this many metres of the best one's
+    geodesic distance (``mapless.task.oracles.acceptable_actions``; turns cost no path length), and the term is
+    -log of the policy's probability of the whole set, so equally good choices are not pushed apart."""
     aux_tasks: tuple[str, ...] = ()
     """Auxiliary losses on the belief (``mapless.policy.auxiliary``, Ye et al. 2020): any of 'inverse_dynamics',
     'temporal_distance', 'cpc_a'; empty: none."""
@@ -607,6 +612,10 @@ class PolicyTrainConfig:
                 and self.teacher_coef >= 0 and self.teacher_coef_end >= 0) or self.teacher_anneal_steps < 0:
             raise ValueError(f"policy teacher_coef={self.teacher_coef}, teacher_coef_end={self.teacher_coef_end} "
                              f"must be finite and >= 0, teacher_anneal_steps={self.teacher_anneal_steps} >= 0")
+        if not (math.isfinite(self.teacher_margin_m) and self.teacher_margin_m >= 0) or (
+                self.teacher_margin_m > 0 and self.teacher == "none"):
+            raise ValueError(f"policy teacher_margin_m={self.teacher_margin_m} must be finite and >= 0, and > 0 "
+                             f"only with a teacher (teacher={self.teacher!r})")
         check_aux_tasks(self.aux_tasks)
         if not (math.isfinite(self.aux_coef) and self.aux_coef >= 0) or self.aux_hidden < 1 or self.cpc_steps < 1:
             raise ValueError(f"policy aux_coef={self.aux_coef} must be finite and >= 0, aux_hidden={self.aux_hidden} "

@@ -27,6 +27,7 @@ from mapless.policy.model import build_policy
 from mapless.policy.train import (
     Rollout,
     check_oracle_scenes,
+    expert_cross_entropy,
     ppo_minibatch_loss,
     stage_expert,
     teacher_weight,
@@ -183,6 +184,50 @@ def test_the_teacher_term_adds_its_weight_times_the_cross_entropy_to_its_labels(
     assert float(taught["teacher"]) == pytest.approx(ce, rel=1e-5)
     assert float(taught["total"] - plain["total"]) == pytest.approx(0.7 * ce, rel=1e-5)
     assert float(taught["policy"]) == float(plain["policy"])
+
+
+def test_acceptable_actions_on_hand_made_values():
+    from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+    from mapless.task.oracles import acceptable_actions
+
+    values = {MOVE_FORWARD: 2.00, TURN_LEFT: 2.03, TURN_RIGHT: math.inf}  # right: every primitive blocked
+    assert acceptable_actions(MOVE_FORWARD, values, 0.05) == (1 << MOVE_FORWARD) | (1 << TURN_LEFT)
+    assert acceptable_actions(MOVE_FORWARD, values, 0.0) == 1 << MOVE_FORWARD  # no margin: ties only
+    assert acceptable_actions(TURN_LEFT, values, 0.01) == (1 << MOVE_FORWARD) | (1 << TURN_LEFT)  # its own, + best
+    assert acceptable_actions(STOP, values, 10.0) == 1 << STOP
+    assert acceptable_actions(TURN_RIGHT, {}, 10.0) == 1 << TURN_RIGHT  # the pair search decided: its action alone
+
+
+def test_the_set_valued_teacher_term_is_minus_log_the_probability_of_the_set():
+    logits = torch.tensor([[0.0, math.log(2.0), 0.0, 0.0], [0.0, 0.0, 5.0, 0.0], [1.0, 2.0, 3.0, 4.0]])
+    sets = torch.tensor([0b0110, 0b0010, 0])  # {forward, left}; {forward}; no label (skipped)
+    loss, hit = policy_train.expert_set_cross_entropy(logits, sets)
+    first = -math.log(3 / 5)  # p(forward) + p(left) = (2 + 1) / (1 + 2 + 1 + 1)
+    second = -math.log(1 / (3 + math.exp(5)))
+    assert float(loss) == pytest.approx((first + second) / 2, rel=1e-6)
+    assert float(hit) == 0.5  # row 0's argmax (forward) is in its set, row 1's (left) is not
+    one = torch.tensor([0b0010, 0b0100, 0])
+    assert float(policy_train.expert_set_cross_entropy(logits, one)[0]) == pytest.approx(
+        float(expert_cross_entropy(logits[:2], torch.tensor([1, 2]))[0]), rel=1e-6)  # a one-action set: plain CE
+    none, _ = policy_train.expert_set_cross_entropy(logits, torch.zeros(3, dtype=torch.long))
+    assert float(none) == 0.0
+
+
+def test_the_ppo_loss_uses_the_set_with_a_margin_and_refuses_rollouts_without_sets():
+    torch.manual_seed(0)
+    model, r = _rollout()
+    index = torch.arange(2)
+    adv, ret = torch.randn(6, 2), torch.randn(6, 2)
+    tc = replace(TINY.policy_train, teacher="planner", teacher_margin_m=0.05)
+    with pytest.raises(RuntimeError, match="expert_set"):
+        ppo_minibatch_loss(model, r, index, adv, ret, tc, teacher_coef=0.7)
+    r = replace(r, expert_set=torch.where(r.expert >= 0, (1 << r.expert.clamp(min=0)) | 0b0010, 0))
+    out = ppo_minibatch_loss(model, r, index, adv, ret, tc, teacher_coef=0.7)
+    logits, _, _ = model(**r.envs(index))
+    assert float(out["teacher"]) == pytest.approx(float(policy_train.expert_set_cross_entropy(logits, r.expert_set)[0]),
+                                                  rel=1e-6)
+    with pytest.raises(ValueError, match="teacher_margin_m"):
+        replace(TINY.policy_train, teacher_margin_m=0.05)  # no teacher
 
 
 def test_aux_losses_enter_the_ppo_total_with_their_weight():

@@ -158,6 +158,33 @@ def test_vector_env_expert_labels_are_the_planners(tiny_episodes):
     assert got == expected[:len(got)]
     with pytest.raises(ValueError, match="expert"):
         VectorPointNavEnv(TINY, [tiny_episodes[:1]], expert="human")
+    with pytest.raises(ValueError, match="expert_margin_m"):
+        VectorPointNavEnv(TINY, [tiny_episodes[:1]], expert_margin_m=0.1)  # a margin needs an expert
+
+
+def test_the_set_valued_teacher_gives_its_action_and_every_motion_within_the_margin(tiny_episodes):
+    env = PointNavEnv(TINY, tiny_episodes[:2], sensors=False)
+    planner = HeuristicPlanner(env)
+    env.reset(seed=5)
+    expected = []
+    for _ in range(6):
+        action = planner.act()
+        values = dict(planner.first_action_values)
+        expected.append((action, planner.acceptable(action, 0.05), values))
+        env.step(action)
+    env.close()
+    for action, mask, values in expected:
+        assert mask >> action & 1  # its own action is always accepted
+        if values:
+            best = min(values.values())
+            assert all(bool(mask >> a & 1) == (a == action or v <= best + 0.05) for a, v in values.items())
+    with VectorPointNavEnv(TINY, [tiny_episodes[:2]], seed=5, expert="planner", expert_margin_m=0.05) as venv:
+        _, infos = venv.reset()
+        got = [(infos[0]["expert_action"], infos[0]["expert_set"])]
+        for action, _, _ in expected[:-1]:
+            _, _, _, _, infos = venv.step(np.array([action]))
+            got.append((infos[0]["expert_action"], infos[0]["expert_set"]))
+    assert got == [(a, m) for a, m, _ in expected]  # the workers' labels are the oracle's, step for step
 
 
 @pytest.mark.slow

@@ -124,6 +124,9 @@ class Rollout:
     """(2L, N, hidden) recurrent state before step 0."""
     last_value: torch.Tensor
     """(N,) value of the input after the last step (bootstrap)."""
+    expert_set: torch.Tensor | None = None
+    """(T, N) long, the actions the expert accepts as a bitmask over action ids (0 without a label); None when the
+    envs give no sets (``teacher_margin_m`` 0)."""
 
     @property
     def steps(self) -> int:
@@ -158,7 +161,7 @@ class Collector:
         self.prev_action = torch.full((n,), -1, dtype=torch.long)
         self.masks = torch.zeros(n)
         self.state = self.model.initial_state(n, self.device)
-        self.expert = self._expert(infos)
+        self.expert, self.expert_set = self._expert(infos)
         self.visual = self._visual(obs)
 
     def _visual(self, obs: dict[str, np.ndarray]) -> torch.Tensor:
@@ -204,12 +207,16 @@ class Collector:
         self.prev_action = state["prev_action"].clone()
         self.masks = state["masks"].clone()
         self.state = state["state"].to(self.device)
-        self.expert = self._expert(infos)
+        self.expert, self.expert_set = self._expert(infos)
         self.visual = self._visual(obs)
 
     @staticmethod
-    def _expert(infos: list[dict[str, Any]]) -> torch.Tensor:
-        return torch.tensor([int(info.get("expert_action", -1)) for info in infos], dtype=torch.long)
+    def _expert(infos: list[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The experts' actions (-1 without one) and accepted sets (bitmasks; None when the envs give none)."""
+        actions = torch.tensor([int(info.get("expert_action", -1)) for info in infos], dtype=torch.long)
+        if not any("expert_set" in info for info in infos):
+            return actions, None
+        return actions, torch.tensor([int(info.get("expert_set", 0)) for info in infos], dtype=torch.long)
 
     @torch.no_grad()
     def collect(self, steps: int, beta: float,
@@ -220,7 +227,7 @@ class Collector:
         n, dev = self.num_envs, self.device
         rec: dict[str, list[torch.Tensor]] = {k: [] for k in (
             "visual", "goal", "prev_action", "masks", "actions", "expert", "log_probs", "values",
-            "rewards", "dones")}
+            "rewards", "dones", "expert_set")}
         state0 = self.state.clone()
         finished: list[dict[str, Any]] = []
         for t in range(steps):
@@ -238,8 +245,10 @@ class Collector:
             for key, value in (("visual", self.visual), ("goal", goal), ("prev_action", self.prev_action),
                                ("masks", self.masks), ("actions", executed),
                                ("expert", self.expert), ("log_probs", log_probs), ("values", values),
-                               ("rewards", torch.from_numpy(rewards).float()), ("dones", dones)):
-                rec[key].append(value)
+                               ("rewards", torch.from_numpy(rewards).float()), ("dones", dones),
+                               ("expert_set", self.expert_set)):
+                if value is not None:
+                    rec[key].append(value)
             for i, info in enumerate(infos):
                 if dones[i]:
                     finished.append({**info["final_info"], "noisy_goal": bool(self.noisy[i])})
@@ -248,13 +257,13 @@ class Collector:
                     self._move_goal(i, info["egomotion"])
             self.prev_action = executed
             self.masks = (~dones).float()
-            self.expert = self._expert(infos)
+            self.expert, self.expert_set = self._expert(infos)
             self.visual = self._visual(obs)
             if stop_early is not None and t + 1 < steps and stop_early(t + 1):
                 break
         _, _, last_value, _, _ = self.model.act(self.visual.to(dev), self._goal().to(dev), self.prev_action.to(dev),
                                                 self.masks.to(dev), self.state, generator=self.generator)
-        stacked = {k: torch.stack(v) for k, v in rec.items()}
+        stacked = {k: torch.stack(v) for k, v in rec.items() if v}
         return Rollout(**stacked, state0=state0, last_value=last_value.cpu()), finished
 
 
@@ -289,6 +298,21 @@ def expert_cross_entropy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[to
         return logits.sum() * 0, torch.tensor(math.nan)
     ce = F.cross_entropy(logits[valid], labels[valid])
     return ce, (logits.argmax(-1)[valid] == labels[valid]).float().mean().detach()
+
+
+def expert_set_cross_entropy(logits: torch.Tensor, sets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean of -log (the policy's probability of the expert's accepted set) over the labelled steps: ``logits``
+    (..., A), ``sets`` (...) bitmasks over the A action ids (0: no label, skipped; 0 with gradients when none is
+    labelled); and the share of labelled steps whose argmax lies in the set."""
+    valid = sets > 0
+    if not bool(valid.any()):
+        return logits.sum() * 0, torch.tensor(math.nan)
+    bits = torch.arange(logits.shape[-1], device=logits.device)
+    accepted = (sets[valid][:, None] >> bits) & 1 == 1
+    chosen = logits[valid]
+    loss = torch.logsumexp(chosen, -1) - torch.logsumexp(chosen.masked_fill(~accepted, -math.inf), -1)
+    hit = accepted.gather(-1, chosen.argmax(-1, keepdim=True)).float().mean().detach()
+    return loss.mean(), hit
 
 
 def _forward(model: torch.nn.Module, rollout: Rollout, index: torch.Tensor, aux: AuxiliaryHeads | None,
@@ -353,7 +377,12 @@ def ppo_minibatch_loss(model: torch.nn.Module, rollout: Rollout, index: torch.Te
                    entropy.flatten(), clip=tc.clip, value_coef=tc.value_coef, entropy_coef=tc.entropy_coef,
                    normalize_advantage=tc.normalize_advantage)
     if teacher_coef > 0:
-        ce, accuracy = expert_cross_entropy(logits, rollout.expert[:, index])
+        if tc.teacher_margin_m > 0:
+            if rollout.expert_set is None:
+                raise RuntimeError("a set-valued teacher (teacher_margin_m > 0) needs the envs' expert_set labels")
+            ce, accuracy = expert_set_cross_entropy(logits, rollout.expert_set[:, index])
+        else:
+            ce, accuracy = expert_cross_entropy(logits, rollout.expert[:, index])
         out["total"] = out["total"] + teacher_coef * ce
         out.update(teacher=ce, teacher_accuracy=accuracy)
     _add_aux(out, aux_losses, tc.aux_coef)
@@ -538,7 +567,7 @@ def _provenance_stages(config: Config, stage: str, info: DistInfo, state: dict[s
     options = {"lr": tc.lr if stage == "ppo" else tc.il_lr, "linear_lr_decay": tc.linear_lr_decay,
                "terminal_reward": config.task.terminal_reward_measure, "expert": stage_expert(tc, stage),
                "teacher": tc.teacher, "teacher_coef": tc.teacher_coef, "teacher_anneal_steps": tc.teacher_anneal_steps,
-               "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef, "goal_noise_fraction": tc.goal_noise_fraction,
+               "teacher_margin_m": tc.teacher_margin_m, "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef, "goal_noise_fraction": tc.goal_noise_fraction,
                "blind": tc.blind, "num_envs": tc.num_envs, "world_size": info.world_size}
     data = {"split": "train", "episodes": len(episodes), "scenes": len({e.scene_id for e in episodes}),
             "episodes_sha256": digest}
@@ -703,8 +732,8 @@ def _make_envs(run: _PolicyRun, episodes: list[Episode], scenes_dir: str | Path 
     offset = run.env_offset
     shards = [shard_episodes(episodes, total_envs, rank * tc.num_envs + i, offset) for i in range(tc.num_envs)]
     return VectorPointNavEnv(run.config, shards, envs_per_worker=tc.envs_per_worker, seed=tc.seed + 1000 * rank,
-                             expert=stage_expert(tc, run.stage), scenes_dir=scenes_dir,
-                             scene_cache=scene_cache)
+                             expert=stage_expert(tc, run.stage), scenes_dir=scenes_dir, scene_cache=scene_cache,
+                             expert_margin_m=tc.teacher_margin_m if run.stage == "ppo" else 0.0)
 
 
 def train_policy(

@@ -64,20 +64,26 @@ def _first_action(k: int) -> int:
     return MOVE_FORWARD if k == 0 else TURN_LEFT if k > 0 else TURN_RIGHT
 
 
-def best_primitive(env: PointNavEnv) -> tuple[float, int]:
+def best_primitive(env: PointNavEnv, first_action_values: dict[int, float] | None = None) -> tuple[float, int]:
     """(geodesic distance after, first action) of the primitive whose end point is nearest the goal; ties go to
     fewer turns. When no single primitive gets closer (the agent is pinned against a corner the geodesic hugs),
-    pairs of primitives are searched, and the first action of the best pair is returned."""
+    pairs of primitives are searched, and the first action of the best pair is returned. ``first_action_values``,
+    when given, is filled with each motion action's best single-primitive distance (inf: every primitive starting
+    with it is blocked), or left empty when the pair search decided."""
     grid, field = env.scene.navgrid, env.distance_field
     here = env.distance_to_goal()
     ends = _primitive_ends(env, env.pose)
     best = (math.inf, 0)
+    values = {MOVE_FORWARD: math.inf, TURN_LEFT: math.inf, TURN_RIGHT: math.inf}
     for k, end in ends:
         if end is not None:
             value = grid.distance_at(field, end[:3])
+            values[_first_action(k)] = min(values[_first_action(k)], value)
             if value < best[0] - 1e-9:
                 best = (value, k)
     if best[0] < here - 1e-3:
+        if first_action_values is not None:
+            first_action_values.update(values)
         return best[0], _first_action(best[1])
     for k, end in ends:
         if end is None:
@@ -88,6 +94,21 @@ def best_primitive(env: PointNavEnv) -> tuple[float, int]:
                 if value < best[0] - 1e-9:
                     best = (value, k)
     return best[0], _first_action(best[1])
+
+
+def acceptable_actions(action: int, first_action_values: dict[int, float], margin_m: float) -> int:
+    """The set of actions a set-valued teacher accepts, as a bitmask over action ids (bit ``a`` set: ``a`` is in
+    it): the oracle's own ``action``, plus every motion action whose best single primitive ends within ``margin_m``
+    of the best one's geodesic distance (turning costs no path length, so these are as good for SPL up to the
+    margin). STOP, or values left empty (the pair search decided), accept the oracle's action alone."""
+    mask = 1 << action
+    if action == STOP or not first_action_values:
+        return mask
+    best = min(first_action_values.values())
+    for a, value in first_action_values.items():
+        if value <= best + margin_m:
+            mask |= 1 << a
+    return mask
 
 
 class ShortestPathFollower:
@@ -113,6 +134,13 @@ class ShortestPathFollower:
             return TURN_LEFT if angle > 0 else TURN_RIGHT
         return MOVE_FORWARD
 
+    def acceptable(self, action: int, margin_m: float) -> int:
+        """``acceptable_actions`` of ``action`` (this follower's last one) at the env's current state."""
+        values: dict[int, float] = {}
+        if action != STOP:
+            best_primitive(self.env, values)
+        return acceptable_actions(action, values, margin_m)
+
 
 class HeuristicPlanner:
     """The paper's oracle planner: best "turn x N, then forward" primitive by geodesic distance, first action only."""
@@ -121,16 +149,23 @@ class HeuristicPlanner:
         self.env = env
         self.stop_radius_m = stop_radius_m
         self.min_gain_m = min_gain_m
+        self.first_action_values: dict[int, float] = {}
+        """Each motion action's best single-primitive distance at the last ``act`` (empty at STOP)."""
 
     def reset(self) -> None:
         """Nothing to reset: the planner re-plans from the true pose every step."""
 
     def act(self, observations: dict | None = None) -> int:
         env = self.env
+        self.first_action_values = {}
         d = env.distance_to_goal()
         if d < self.stop_radius_m:
             return STOP
-        value, action = best_primitive(env)
+        value, action = best_primitive(env, self.first_action_values)
         if d < env.config.task.success_distance_m and value > d - self.min_gain_m:
             return STOP
         return action
+
+    def acceptable(self, action: int, margin_m: float) -> int:
+        """``acceptable_actions`` of ``action`` (this planner's last one), from the values its ``act`` computed."""
+        return acceptable_actions(action, self.first_action_values, margin_m)

@@ -39,7 +39,10 @@ for bit, so a training run resumed from a checkpoint steps exactly as the uninte
 
 **Expert labels**: with ``expert='planner'`` or ``'follower'`` each worker runs that oracle beside each env on the
 ground-truth state and puts its action for the returned observation in ``infos[i]["expert_action"]`` (after an
-autoreset: for the new episode's first observation), for behaviour cloning and DAgger.
+autoreset: for the new episode's first observation), for behaviour cloning and DAgger. With ``expert_margin_m``
+> 0 the worker also puts the set of actions the oracle accepts (``oracles.acceptable_actions``: its own, and every
+motion whose best primitive ends within the margin of the best one's geodesic distance) as a bitmask over action ids
+in ``infos[i]["expert_set"]``, for a set-valued teacher.
 """
 
 from __future__ import annotations
@@ -95,6 +98,7 @@ class VectorPointNavEnv:
         envs_per_worker: int = 1,
         spin_wait_s: float = 0.003,
         expert: str | None = None,
+        expert_margin_m: float = 0.0,
         scene_cache: str | Path | bool | None = True,
     ) -> None:
         if not episode_shards:
@@ -109,6 +113,8 @@ class VectorPointNavEnv:
             raise ValueError(f"envs_per_worker={envs_per_worker} < 1")
         if expert not in (None, *EXPERTS):
             raise ValueError(f"unknown expert {expert!r}; expected None or one of {', '.join(EXPERTS)}")
+        if not expert_margin_m >= 0 or (expert_margin_m > 0 and expert is None):
+            raise ValueError(f"expert_margin_m={expert_margin_m} must be >= 0, and > 0 only with an expert")
         self.num_envs = len(episode_shards)
         self.envs_per_worker = envs_per_worker
         self._groups = [list(range(start, min(start + envs_per_worker, self.num_envs)))
@@ -132,7 +138,7 @@ class VectorPointNavEnv:
             proc = ctx.Process(
                 target=_worker,
                 args=(w, group, config, [list(episode_shards[i]) for i in group], sensors, lp_num_threads,
-                      scenes_dir, spin_wait_s, expert, scene_cache, child_conn),
+                      scenes_dir, spin_wait_s, expert, expert_margin_m, scene_cache, child_conn),
                 name=f"VectorPointNavEnv-worker-{w}",
                 daemon=True,
             )
@@ -325,8 +331,10 @@ class _Hosted:
     """The environments one worker hosts (global indices ``env_indices``), their experts and their rows of the
     shared observation buffers; one method per parent command."""
 
-    def __init__(self, envs: list[PointNavEnv], experts: list[Any], env_indices: list[int]) -> None:
+    def __init__(self, envs: list[PointNavEnv], experts: list[Any], env_indices: list[int],
+                 expert_margin_m: float = 0.0) -> None:
         self.envs, self.experts, self.env_indices = envs, experts, env_indices
+        self.expert_margin_m = expert_margin_m
         self.shms: list[SharedMemory] = []
         self.buffers: dict[str, np.ndarray] = {}
         self.rows: list[dict[str, np.ndarray]] = []
@@ -346,7 +354,9 @@ class _Hosted:
         _write(row, obs)
         if oracle is not None:
             start = time.process_time()
-            info["expert_action"] = oracle.act(obs)
+            info["expert_action"] = action = oracle.act(obs)
+            if self.expert_margin_m > 0:
+                info["expert_set"] = oracle.acceptable(action, self.expert_margin_m)
             self.expert_s += time.process_time() - start
 
     def reset(self, seeds: list[int | None]) -> list[dict[str, Any]]:
@@ -392,8 +402,8 @@ class _Hosted:
 
 
 def _build_hosted(env_indices: list[int], config: Config, shards: list[list[Episode]], sensors: bool,
-                  scenes_dir: str | Path | None, expert: str | None, scene_cache: str | Path | bool | None,
-                  conn: Connection) -> _Hosted | None:
+                  scenes_dir: str | Path | None, expert: str | None, expert_margin_m: float,
+                  scene_cache: str | Path | bool | None, conn: Connection) -> _Hosted | None:
     """Build the worker's envs and report their spaces, or report why they could not be built (then None)."""
     envs: list[PointNavEnv] = []
     try:
@@ -402,7 +412,7 @@ def _build_hosted(env_indices: list[int], config: Config, shards: list[list[Epis
                                     source=f"vector env shard {i}", scene_cache=scene_cache))
         experts = [EXPERTS[expert](env) for env in envs] if expert is not None else [None] * len(envs)
         conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
-        return _Hosted(envs, experts, env_indices)
+        return _Hosted(envs, experts, env_indices, expert_margin_m)
     except Exception as err:  # forwarded to the parent, which raises it
         for env in envs:
             env.close()
@@ -420,6 +430,7 @@ def _worker(
     scenes_dir: str | Path | None,
     spin_wait_s: float,
     expert: str | None,
+    expert_margin_m: float,
     scene_cache: str | Path | bool | None,
     conn: Connection,
 ) -> None:
@@ -432,7 +443,8 @@ def _worker(
     leave_stop_signals_to_parent()
     if lp_num_threads is not None:
         os.environ["LP_NUM_THREADS"] = str(lp_num_threads)  # before the env's renderer creates the GL context
-    hosted = _build_hosted(env_indices, config, shards, sensors, scenes_dir, expert, scene_cache, conn)
+    hosted = _build_hosted(env_indices, config, shards, sensors, scenes_dir, expert, expert_margin_m, scene_cache,
+                           conn)
     busy_s = 0.0  # CPU seconds spent in command handlers (``VectorPointNavEnv.cpu_seconds``)
     try:
         while True:
