@@ -17,7 +17,10 @@ that the model selection does not touch the reported numbers. Rows are compared 
 evaluation pairs, paired: every model is measured on the same pairs) ``data`` = r18_40k - r18_all, ``depth`` =
 r18_all - r50_all, ``width`` = r18_all - r18w_all, on forward-step translation MAE (cm) and turn rotation MAE
 (centi-rad), with TTA; positive = more data / the bigger encoder lowers the error (the paper's direction).
-Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
+Then the paper's agent (``--policy``, the shipped one by default, with each run's chosen VO as its only
+localization, TTA: Table 1's Success and SPL columns) drives ``--agent-episodes`` episodes of ``--agent-split``
+(default 200 ``val``), and the same differences are taken on Success and SPL, paired on the episodes (positive = the
+paper's direction). Resumable: each run lives in ``OUT/<row>_s<seed>`` (training resumes from its
 last.pt) and a run with an ``eval.json`` is skipped. Prints one JSON object.
 
     .venv/bin/python experiments/vo_scale.py --data outputs/vo_data300k --eval-data outputs/vo_val_fresh \\
@@ -40,8 +43,12 @@ from vo_ablation import (  # this folder's sibling script
     seed_list,
 )
 
+from mapless.agent import AgentSpec
+from mapless.checkpoints import shipped_path
 from mapless.config import get_preset
+from mapless.eval.runner import evaluate_agent
 from mapless.plain import write_json
+from mapless.task.episodes import generate_split_episodes
 from mapless.vo.datasets import PairShardDataset
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import load_vo_checkpoint
@@ -77,24 +84,24 @@ def _headline_pairs(pairs: dict) -> dict[str, list[float]]:
 
 
 def mean_interval(values: list[float]) -> dict[str, float]:
-    """Mean and its 95 % normal interval over ``values`` (the evaluation pairs)."""
+    """Mean and its 95 % normal interval over ``values`` (evaluation pairs or episodes, ``n`` of them)."""
     n = len(values)
     mean = statistics.fmean(values)
     half = 1.96 * statistics.stdev(values) / math.sqrt(n) if n > 1 else math.nan
-    return {"mean": mean, "ci": [mean - half, mean + half], "pairs": n}
+    return {"mean": mean, "ci": [mean - half, mean + half], "n": n}
 
 
-def paired_difference(worse: dict[int, dict], better: dict[int, dict]) -> dict:
-    """``worse - better`` of each headline error on the same evaluation pairs: per seed and averaged over the seeds
-    (each pair's difference averaged over seeds first), each with a 95 % interval over the pairs. The interval
-    covers which pairs were drawn, not which training seed: ``holds_every_seed`` says whether the sign is the same
-    on every seed."""
+def paired_difference(worse: dict[int, dict], better: dict[int, dict], keys: tuple[str, ...] = tuple(HEADLINE)) -> dict:
+    """``worse - better`` of each of ``keys`` (default: the headline errors) on the same evaluation items (pairs or
+    episodes): per seed and averaged over the seeds (each item's difference averaged over seeds first), each with a
+    95 % interval over the items. The interval covers which items were drawn, not which training seed:
+    ``holds_every_seed`` says whether the sign is the same on every seed."""
     out: dict = {"per_seed": {}, "mean_over_seeds": {}, "holds_every_seed": {}}
     seeds = sorted(worse)
     for seed in seeds:
         out["per_seed"][seed] = {k: mean_interval([w - b for w, b in zip(worse[seed][k], better[seed][k])])
-                                 for k in HEADLINE}
-    for k in HEADLINE:
+                                 for k in keys}
+    for k in keys:
         averaged = [statistics.fmean(values) for values in
                     zip(*([w - b for w, b in zip(worse[s][k], better[s][k])] for s in seeds))]
         out["mean_over_seeds"][k] = mean_interval(averaged)
@@ -109,6 +116,50 @@ def _measure(model, data) -> dict:
     pairs = _headline_pairs(tta["pairs"])
     return {"no_tta": _errors(plain), "tta": _errors(tta),
             "tta_interval": {k: mean_interval(v) for k, v in pairs.items()}, "tta_pairs": pairs}
+
+
+AGENT_METRICS = ("success", "spl")
+"""What the agent evaluation compares (Table 1's first two columns)."""
+
+
+def _agent_items(path: Path) -> dict[str, list[float]]:
+    episodes = json.loads(path.read_text())["episodes"]
+    return {k: [float(e[k]) for e in episodes] for k in AGENT_METRICS}
+
+
+def evaluate_agents(args: argparse.Namespace, runs: dict) -> dict:
+    """The paper's agent (the policy with each run's VO as its only localization, TTA) on ``--agent-episodes``
+    episodes of ``--agent-split``, with each run's early-stopping choice (``last.pt`` where none); resumable (an
+    existing result is kept). Returns ``{(row, seed): result path}``."""
+    config = get_preset(args.preset)
+    episodes = generate_split_episodes(args.agent_split, args.agent_episodes, config)
+    paths = {}
+    for (name, seed), result in runs.items():
+        run_dir = Path(args.out) / f"{name}_s{seed}"
+        path = run_dir / f"agent_{args.agent_split}{args.agent_episodes}.json"
+        if not path.exists():
+            print(f"vo_scale: agent with {name} seed {seed} on {len(episodes)} {args.agent_split} episodes",
+                  file=sys.stderr)
+            checkpoint = run_dir / ("best.pt" if result.get("best") else "last.pt")
+            spec = AgentSpec("vo", config, policy_checkpoint=args.policy, vo_checkpoint=checkpoint, tta=True,
+                             odometry="learned")
+            evaluate_agent(spec, episodes, source=f"procedural apartment {args.agent_split}", family="apartment",
+                           progress=not args.quiet).write(path)
+        paths[(name, seed)] = path
+    return paths
+
+
+def agent_summary(args: argparse.Namespace, paths: dict) -> dict:
+    """Per row and seed Success / SPL with 95 % intervals over the episodes, and Table 1's differences paired on
+    the episodes (``better - worse``: positive = more data / the bigger encoder navigates better)."""
+    items = {key: _agent_items(path) for key, path in paths.items()}
+    rows = {name: {str(seed): {k: mean_interval(items[(name, seed)][k]) for k in AGENT_METRICS}
+                   for seed in args.seeds} for name in args.rows}
+    differences = {k: paired_difference({s: items[(better, s)] for s in args.seeds},
+                                        {s: items[(worse, s)] for s in args.seeds}, AGENT_METRICS)
+                   for k, (worse, better) in DIFFERENCES.items() if worse in args.rows and better in args.rows}
+    return {"split": args.agent_split, "episodes": args.agent_episodes, "policy": str(args.policy),
+            "rows": rows, "differences": differences}
 
 
 def _without_pairs(result: dict) -> dict:
@@ -181,6 +232,7 @@ def run(args: argparse.Namespace) -> dict:
                       **{mode: {k: statistics.mean(r[mode][k] for r in results) for k in results[0][mode]}
                          for mode in ("no_tta", "tta")},
                       "tta_interval_per_seed": [r["tta_interval"] for r in results]}
+    agents = agent_summary(args, evaluate_agents(args, runs)) if args.agent_episodes > 0 else None
     return {
         "benchmark": "vo_scale", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,
         "lr": args.lr, "data": str(args.data), "eval_data": str(args.eval_data or args.data),
@@ -188,6 +240,7 @@ def run(args: argparse.Namespace) -> dict:
         "rows_mean_over_seeds": rows,
         "differences_tta": {k: difference(*pair) for k, pair in DIFFERENCES.items()
                             if pair[0] in args.rows and pair[1] in args.rows},
+        "agent": agents,
     }
 
 
@@ -203,6 +256,10 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam lr, constant (the paper's)")
     parser.add_argument("--seeds", type=seed_list, default=[0, 1])
     parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast training forward (every row)")
+    parser.add_argument("--agent-episodes", type=int, default=200,
+                        help="episodes the paper's agent (the policy + each VO, TTA) is evaluated on (0: none)")
+    parser.add_argument("--agent-split", default="val")
+    parser.add_argument("--policy", default=str(shipped_path("policy")), help="the agent's policy checkpoint")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     print(json.dumps(run(args), indent=2))

@@ -32,7 +32,7 @@ def test_headline_pairs_split_forward_translation_from_turn_rotation():
 def test_mean_interval_is_the_normal_95_percent_interval_over_pairs():
     got = _vo_scale().mean_interval([1.0, 2.0, 3.0, 6.0])  # mean 3, sample sd sqrt(14/3)
     half = 1.96 * math.sqrt(14 / 3) / 2
-    assert got["mean"] == 3.0 and got["pairs"] == 4
+    assert got["mean"] == 3.0 and got["n"] == 4
     assert got["ci"] == pytest.approx([3.0 - half, 3.0 + half])
 
 
