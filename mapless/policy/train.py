@@ -567,7 +567,8 @@ def _provenance_stages(config: Config, stage: str, info: DistInfo, state: dict[s
     options = {"lr": tc.lr if stage == "ppo" else tc.il_lr, "linear_lr_decay": tc.linear_lr_decay,
                "terminal_reward": config.task.terminal_reward_measure, "expert": stage_expert(tc, stage),
                "teacher": tc.teacher, "teacher_coef": tc.teacher_coef, "teacher_anneal_steps": tc.teacher_anneal_steps,
-               "teacher_margin_m": tc.teacher_margin_m, "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef, "goal_noise_fraction": tc.goal_noise_fraction,
+               "teacher_margin_m": tc.teacher_margin_m, "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef,
+               "goal_noise_fraction": tc.goal_noise_fraction,
                "blind": tc.blind, "num_envs": tc.num_envs, "world_size": info.world_size}
     data = {"split": "train", "episodes": len(episodes), "scenes": len({e.scene_id for e in episodes}),
             "episodes_sha256": digest}
