@@ -88,6 +88,13 @@ def evaluate(checkpoint: Path, episodes: int) -> Path | None:
     return out if code == 0 else None
 
 
+def snapshot_marks(args: argparse.Namespace) -> list[int]:
+    """The updates at which a run is snapshotted and evaluated: every ``--snapshot-steps``, and the budget's end."""
+    total_updates = math.ceil(args.steps / STEPS_PER_UPDATE)
+    every = max(1, args.snapshot_steps // STEPS_PER_UPDATE)
+    return [m for m in range(every, total_updates, every) if total_updates - m >= every // 2] + [total_updates]
+
+
 def train_grid(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -96,9 +103,7 @@ def train_grid(args: argparse.Namespace) -> int:
     if not evaluate_start.exists():
         run(mapless("policy", "export", args.init, str(evaluate_start)))
     evaluate(evaluate_start, args.val_episodes)
-    total_updates = math.ceil(args.steps / STEPS_PER_UPDATE)
-    every = max(1, args.snapshot_steps // STEPS_PER_UPDATE)
-    marks = [m for m in range(every, total_updates, every) if total_updates - m >= every // 2] + [total_updates]
+    marks = snapshot_marks(args)
     for seed in args.seeds:
         for recipe in args.recipes:
             run_dir = out / f"{recipe}-s{seed}"
@@ -148,12 +153,15 @@ def summary(args: argparse.Namespace) -> dict:
     out = Path(args.out)
     result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
                     "runs": {}}
+    marks = set(snapshot_marks(args))  # snapshots of another --steps / --snapshot-steps schedule are left out
     for run_dir in sorted(p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
         points = []
         for val in sorted(run_dir.glob("snap-u*.val.json")):
             update = int(val.name[len("snap-u"):].split(".")[0])
-            points.append({"update": update, "env_steps": update * STEPS_PER_UPDATE, **_point(val)})
-        result["runs"][run_dir.name] = points
+            if update in marks:
+                points.append({"update": update, "env_steps": update * STEPS_PER_UPDATE, **_point(val)})
+        if points:
+            result["runs"][run_dir.name] = points
     return result
 
 
