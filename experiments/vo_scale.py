@@ -200,6 +200,10 @@ def run(args: argparse.Namespace) -> dict:
             summary = train(config, train_data, val, run_dir, seed=seed, max_steps=args.steps,
                             progress=not args.quiet)
             seconds = time.perf_counter() - start
+            if summary.get("signal"):  # stopped (checkpointed) before its budget: nothing to evaluate yet
+                print(f"vo_scale: {name} seed {seed} stopped by {summary['signal']} at step {summary.get('step')}, "
+                      f"checkpointed in {run_dir}; run the same command again to resume", file=sys.stderr)
+                raise SystemExit(0)
             result = {"row": name, "seed": seed, "steps": args.steps, "train_pairs": train_data.total_pairs,
                       "encoder": row["encoder"], "base_planes": row["base_planes"],
                       "stopped_early": bool(summary.get("stopped_early")), "best_epoch": summary.get("best_epoch"),
