@@ -38,6 +38,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mapless.task.metrics import wilson_ci95
+
 RECIPES = {
     "ppo": [],
     "aux": ["--aux", "inverse_dynamics,temporal_distance,cpc_a"],
@@ -128,15 +130,6 @@ def train_grid(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wilson(k: float, n: int) -> tuple[float, float]:
-    if n == 0:
-        return math.nan, math.nan
-    z, p = 1.96, k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
-
-
 def _point(path: Path) -> dict:
     data = json.loads(path.read_text())
     eps = data["episodes"]
@@ -145,7 +138,7 @@ def _point(path: Path) -> dict:
     mean = sum(spl) / n
     sd = math.sqrt(sum((v - mean) ** 2 for v in spl) / (n - 1)) if n > 1 else math.nan
     success = sum(e["success"] for e in eps)
-    return {"episodes": n, "success": success / n, "success_ci": _wilson(success, n), "spl": mean,
+    return {"episodes": n, "success": success / n, "success_ci": wilson_ci95(success, n), "spl": mean,
             "spl_ci": (mean - 1.96 * sd / math.sqrt(n), mean + 1.96 * sd / math.sqrt(n))}
 
 

@@ -216,6 +216,9 @@ def run(args: argparse.Namespace) -> dict:
                 path = run_dir / f"{which}.pt"
                 if not path.exists():
                     continue
+                if which == "best" and steps["best"] == steps["last"] and "last" in result:
+                    result["best"] = result["last"]  # the same weights (the choice is the last step): measured once
+                    continue
                 model, _ = load_vo_checkpoint(path)
                 result["parameters"] = sum(p.numel() for p in model.parameters())
                 result[which] = {"step": steps[which], **_measure(model, reported)}
