@@ -38,7 +38,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mapless.task.metrics import wilson_ci95
+from mapless.task.metrics import mean_ci95, wilson_ci95
 
 RECIPES = {
     "ppo": [],
@@ -131,15 +131,11 @@ def train_grid(args: argparse.Namespace) -> int:
 
 
 def _point(path: Path) -> dict:
-    data = json.loads(path.read_text())
-    eps = data["episodes"]
-    spl = [e["spl"] for e in eps]
-    n = len(spl)
-    mean = sum(spl) / n
-    sd = math.sqrt(sum((v - mean) ** 2 for v in spl) / (n - 1)) if n > 1 else math.nan
+    eps = json.loads(path.read_text())["episodes"]
+    spl = mean_ci95([e["spl"] for e in eps], upper=1.0)
     success = sum(e["success"] for e in eps)
-    return {"episodes": n, "success": success / n, "success_ci": wilson_ci95(success, n), "spl": mean,
-            "spl_ci": (mean - 1.96 * sd / math.sqrt(n), mean + 1.96 * sd / math.sqrt(n))}
+    return {"episodes": spl["n"], "success": success / spl["n"], "success_ci": wilson_ci95(success, spl["n"]),
+            "spl": spl["mean"], "spl_ci": (spl["ci95_low"], spl["ci95_high"])}
 
 
 def summary(args: argparse.Namespace) -> dict:

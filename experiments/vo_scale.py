@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import sys
 import time
@@ -49,6 +48,7 @@ from mapless.config import get_preset
 from mapless.eval.runner import evaluate_agent
 from mapless.plain import write_json
 from mapless.task.episodes import generate_split_episodes
+from mapless.task.metrics import mean_ci95
 from mapless.vo.datasets import PairShardDataset
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import load_vo_checkpoint
@@ -83,12 +83,12 @@ def _headline_pairs(pairs: dict) -> dict[str, list[float]]:
     return out
 
 
-def mean_interval(values: list[float]) -> dict[str, float]:
-    """Mean and its 95 % normal interval over ``values`` (evaluation pairs or episodes, ``n`` of them)."""
-    n = len(values)
-    mean = statistics.fmean(values)
-    half = 1.96 * statistics.stdev(values) / math.sqrt(n) if n > 1 else math.nan
-    return {"mean": mean, "ci": [mean - half, mean + half], "n": n}
+def mean_interval(values: list[float], difference: bool = False) -> dict[str, float]:
+    """Mean and its 95 % interval over ``values`` (evaluation pairs or episodes, ``n`` of them):
+    ``mapless.task.metrics.mean_ci95`` without bounds (Wilson for success rates, Student-t otherwise);
+    ``difference``: paired differences, Student-t always."""
+    got = mean_ci95(values, lower=None, wilson=not difference)
+    return {"mean": got["mean"], "ci": [got["ci95_low"], got["ci95_high"]], "n": got["n"]}
 
 
 def paired_difference(worse: dict[int, dict], better: dict[int, dict], keys: tuple[str, ...] = tuple(HEADLINE)) -> dict:
@@ -99,12 +99,12 @@ def paired_difference(worse: dict[int, dict], better: dict[int, dict], keys: tup
     out: dict = {"per_seed": {}, "mean_over_seeds": {}, "holds_every_seed": {}}
     seeds = sorted(worse)
     for seed in seeds:
-        out["per_seed"][seed] = {k: mean_interval([w - b for w, b in zip(worse[seed][k], better[seed][k])])
+        out["per_seed"][seed] = {k: mean_interval([w - b for w, b in zip(worse[seed][k], better[seed][k])], True)
                                  for k in keys}
     for k in keys:
         averaged = [statistics.fmean(values) for values in
                     zip(*([w - b for w, b in zip(worse[s][k], better[s][k])] for s in seeds))]
-        out["mean_over_seeds"][k] = mean_interval(averaged)
+        out["mean_over_seeds"][k] = mean_interval(averaged, True)
         out["holds_every_seed"][k] = all(out["per_seed"][s][k]["mean"] > 0 for s in seeds)
     return out
 
@@ -238,7 +238,8 @@ def run(args: argparse.Namespace) -> dict:
         rows[name] = {"steps": [r["step"] for r in results],
                       **{mode: {k: statistics.mean(r[mode][k] for r in results) for k in results[0][mode]}
                          for mode in ("no_tta", "tta")},
-                      "tta_interval_per_seed": [r["tta_interval"] for r in results]}
+                      "tta_interval_per_seed": [{k: mean_interval(v) for k, v in r["tta_pairs"].items()}
+                                                for r in results]}  # from the pairs: the formula of this code
     agents = agent_summary(args, evaluate_agents(args, runs)) if args.agent_episodes > 0 else None
     return {
         "benchmark": "vo_scale", "preset": args.preset, "steps": args.steps, "seeds": args.seeds, "bf16": args.bf16,

@@ -102,6 +102,15 @@ def test_mean_ci95_respects_an_upper_bound_and_rejects_values_outside_the_bounds
         mean_ci95([0.5, 1.5], upper=1.0)
 
 
+def test_mean_ci95_without_wilson_is_student_t_even_for_zero_one_values():
+    # A paired difference that happens to be 0 / 1 on every item: mean 0.5, sd sqrt(1/3), t(0.975, 3) sd / 2.
+    out = mean_ci95([0.0, 1.0, 0.0, 1.0], lower=None, wilson=False)
+    half = T975_DF3 * math.sqrt(1.0 / 3.0) / 2.0
+    assert out["ci95_low"] == pytest.approx(0.5 - half) and out["ci95_high"] == pytest.approx(0.5 + half)
+    assert mean_ci95([1.0, 1.0], wilson=False)["ci95_low"] == 1.0  # no spread: no width
+    assert mean_ci95([1.0, 1.0])["ci95_low"] < 1.0  # Wilson: 2 of 2 is not certainty
+
+
 def test_mean_ci95_wilson_interval_for_success_rates():
     # 7 successes out of 10: the textbook Wilson 95 % interval is [0.3968, 0.8922].
     values = [1.0] * 7 + [0.0] * 3

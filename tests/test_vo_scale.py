@@ -29,11 +29,13 @@ def test_headline_pairs_split_forward_translation_from_turn_rotation():
                                                    "turn_rotation_crad": [2.0, 4.0]}
 
 
-def test_mean_interval_is_the_normal_95_percent_interval_over_pairs():
+def test_mean_interval_is_the_student_t_95_percent_interval_over_pairs():
     got = _vo_scale().mean_interval([1.0, 2.0, 3.0, 6.0])  # mean 3, sample sd sqrt(14/3)
-    half = 1.96 * math.sqrt(14 / 3) / 2
+    half = 3.182446 * math.sqrt(14 / 3) / 2  # t(0.975, 3 degrees of freedom), from a t table
     assert got["mean"] == 3.0 and got["n"] == 4
-    assert got["ci"] == pytest.approx([3.0 - half, 3.0 + half])
+    assert got["ci"] == pytest.approx([3.0 - half, 3.0 + half], abs=1e-5)
+    signed = _vo_scale().mean_interval([-1.0, 1.0, -1.0, 1.0])  # a difference: no clipping at 0
+    assert signed["ci"][0] < -1.0 and signed["ci"][1] > 1.0
 
 
 def test_paired_difference_averages_each_pair_over_seeds_and_checks_the_sign_per_seed():

@@ -47,8 +47,8 @@ def wilson_ci95(successes: float, n: int) -> tuple[float, float]:
     return centre - half, centre + half
 
 
-def mean_ci95(values: list[float] | np.ndarray, lower: float | None = 0.0, upper: float = math.inf
-              ) -> dict[str, float]:
+def mean_ci95(values: list[float] | np.ndarray, lower: float | None = 0.0, upper: float = math.inf, *,
+              wilson: bool = True) -> dict[str, float]:
     """Mean with a 95 % interval that stays inside the quantity's range [``lower``, ``upper``].
 
     Every value 0 or 1 (success rates): the Wilson score interval, inside [0, 1] by construction. Otherwise the
@@ -56,7 +56,9 @@ def mean_ci95(values: list[float] | np.ndarray, lower: float | None = 0.0, upper
     [``lower``, ``upper``]. ``lower`` defaults to 0 because every PointNav measure (rates, distances, path length,
     steps, collisions, localization error) is non-negative: a mean of few collisions must not get a negative
     bound. Pass ``lower=None`` for a signed quantity; a value below ``lower`` raises ValueError (wrong bound).
-    Non-finite values are dropped; no values give NaN with n = 0."""
+    ``wilson=False``: the Student-t interval even when every value is 0 or 1 (a paired difference of continuous
+    quantities that happens to be all 0 / 1 is no success rate). Non-finite values are dropped; no values give NaN
+    with n = 0."""
     x = np.asarray(values, dtype=np.float64)
     x = x[np.isfinite(x)]
     n = len(x)
@@ -66,7 +68,7 @@ def mean_ci95(values: list[float] | np.ndarray, lower: float | None = 0.0, upper
     if x.min() < floor or x.max() > upper:
         raise ValueError(f"mean_ci95: values in [{x.min():g}, {x.max():g}] leave the bounds [{floor:g}, {upper:g}]")
     mean = float(x.mean())
-    if np.all((x == 0) | (x == 1)):
+    if wilson and np.all((x == 0) | (x == 1)):
         lo, hi = wilson_ci95(float(x.sum()), n)
     else:
         from scipy.stats import t as t_dist  # here, not at the top: scipy.stats costs the env's importers 0.5 s
