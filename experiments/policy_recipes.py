@@ -21,8 +21,9 @@ Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume conti
 exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
 --agent gt-policy``); the start policy is evaluated once the same way. Everything is resumable: re-running the
 command skips finished snapshots and evaluations, so the grid may be spread over sessions (SIGTERM stops it after
-the current step). ``--summary`` prints the curves as JSON (val Success / SPL with 95 % intervals per snapshot) and
-``--plot`` draws them.
+the current step). ``--summary`` prints the curves as JSON (val Success / SPL with 95 % intervals per snapshot,
+and each recipe's SPL paired on the same episodes against plain PPO at equal steps and against the start:
+``paired_spl``) and ``--plot`` draws them.
 
     nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes > outputs/recipes.log 2>&1 &
     .venv/bin/python experiments/policy_recipes.py --out outputs/recipes --summary --plot outputs/recipes/curves.png
@@ -138,6 +139,56 @@ def _point(path: Path) -> dict:
             "spl": spl["mean"], "spl_ci": (spl["ci95_low"], spl["ci95_high"])}
 
 
+def _episode_spl(path: Path) -> dict[str, float]:
+    return {str(e["episode_id"]): float(e["spl"]) for e in json.loads(path.read_text())["episodes"]}
+
+
+def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, float]]) -> dict:
+    """SPL of ``runs`` minus ``baseline`` on the same episodes (``{seed: {episode id: SPL}}`` each; a baseline with
+    one entry under seed -1, the start, serves every seed): per seed and averaged over the seeds (each episode's
+    difference averaged first), each with its 95 % Student-t interval over the episodes; ``holds_every_seed``: the
+    mean's sign is the same on every seed. The interval covers which episodes were drawn, not the training seed."""
+    def base(seed: int) -> dict[str, float]:
+        return baseline[seed] if seed in baseline else baseline[-1]
+
+    seeds = sorted(runs)
+    ids = sorted(set.intersection(*(set(runs[s]) & set(base(s)) for s in seeds)))
+    if not ids:
+        raise ValueError("paired_spl: no episode in common")
+    diff = {s: [runs[s][i] - base(s)[i] for i in ids] for s in seeds}
+    per_seed = {s: mean_ci95(d, lower=None, wilson=False) for s, d in diff.items()}
+    mean = mean_ci95([sum(v) / len(v) for v in zip(*diff.values())], lower=None, wilson=False)
+    signs = {m["mean"] > 0 for m in per_seed.values()}
+    return {"episodes": len(ids), "seeds": seeds, "per_seed": per_seed, "mean_over_seeds": mean,
+            "holds_every_seed": len(signs) == 1}
+
+
+def comparisons(out: Path, marks: set[int]) -> dict:
+    """Every recipe against plain PPO at each snapshot both reached (on the seeds both have) and against the start
+    policy: ``{"<recipe> - ppo": {env steps: paired_spl}, "<recipe> - start": ...}``."""
+    vals: dict[str, dict[int, dict[int, Path]]] = {}  # recipe -> update -> seed -> val json
+    for run_dir in (p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
+        recipe, seed = run_dir.name.rsplit("-s", 1)
+        for val in run_dir.glob("snap-u*.val.json"):
+            update = int(val.name[len("snap-u"):].split(".")[0])
+            if update in marks:
+                vals.setdefault(recipe, {}).setdefault(update, {})[int(seed)] = val
+    start = out / "start.val.json"
+    result: dict = {}
+    for recipe, by_update in sorted(vals.items()):
+        for update, seeds in sorted(by_update.items()):
+            steps = update * STEPS_PER_UPDATE
+            mine = {s: _episode_spl(p) for s, p in seeds.items()}
+            if start.exists():
+                result.setdefault(f"{recipe} - start", {})[steps] = paired_spl(mine, {-1: _episode_spl(start)})
+            ppo = vals.get("ppo", {}).get(update, {})
+            common = sorted(set(seeds) & set(ppo))
+            if recipe != "ppo" and common:
+                result.setdefault(f"{recipe} - ppo", {})[steps] = paired_spl(
+                    {s: mine[s] for s in common}, {s: _episode_spl(ppo[s]) for s in common})
+    return result
+
+
 def summary(args: argparse.Namespace) -> dict:
     out = Path(args.out)
     result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
@@ -151,6 +202,7 @@ def summary(args: argparse.Namespace) -> dict:
                 points.append({"update": update, "env_steps": update * STEPS_PER_UPDATE, **_point(val)})
         if points:
             result["runs"][run_dir.name] = points
+    result["paired_spl"] = comparisons(out, marks)
     return result
 
 

@@ -1,0 +1,68 @@
+"""experiments/policy_recipes.py's recipe comparison on hand-computed cases: paired SPL differences on the same
+val episodes, per seed and averaged over seeds, against plain PPO and against the start policy."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+T975_DF1 = 12.706205  # t(0.975, 1 degree of freedom), from a t table
+
+
+def _recipes():
+    spec = importlib.util.spec_from_file_location("policy_recipes", ROOT / "experiments" / "policy_recipes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_paired_spl_averages_each_episode_over_seeds_and_checks_the_sign_per_seed():
+    runs = {0: {"a": 0.9, "b": 0.5, "c": 0.1}, 1: {"a": 0.7, "b": 0.7, "c": 0.9}}
+    ppo = {0: {"a": 0.8, "b": 0.2, "c": 0.2}, 1: {"a": 0.8, "b": 0.8, "c": 0.5}}  # "c" left out below
+    got = _recipes().paired_spl({s: {k: v for k, v in r.items() if k != "c"} for s, r in runs.items()}, ppo)
+    assert got["episodes"] == 2 and got["seeds"] == [0, 1]
+    # seed 0: +0.1, +0.3 -> mean 0.2, sd sqrt(0.02), half t(0.975, 1) sd / sqrt(2) = 12.706 * 0.1
+    assert got["per_seed"][0]["mean"] == pytest.approx(0.2)
+    assert got["per_seed"][0]["ci95_low"] == pytest.approx(0.2 - T975_DF1 * 0.1, abs=1e-5)
+    assert got["per_seed"][1]["mean"] == pytest.approx(-0.1)  # -0.1, -0.1: no spread
+    assert got["per_seed"][1]["ci95_low"] == pytest.approx(-0.1)
+    # each episode averaged over the seeds: (0.1 - 0.1) / 2 = 0, (0.3 - 0.1) / 2 = 0.1
+    assert got["mean_over_seeds"]["mean"] == pytest.approx(0.05)
+    assert got["mean_over_seeds"]["ci95_high"] == pytest.approx(0.05 + T975_DF1 * math.sqrt(0.005) / math.sqrt(2),
+                                                                abs=1e-5)
+    assert got["holds_every_seed"] is False
+
+
+def test_paired_spl_against_one_start_serves_every_seed_and_needs_common_episodes():
+    recipes = _recipes()
+    got = recipes.paired_spl({0: {"a": 1.0, "b": 0.0}, 3: {"a": 1.0, "b": 0.0}}, {-1: {"a": 0.0, "b": 1.0}})
+    assert got["mean_over_seeds"]["mean"] == 0.0 and got["holds_every_seed"] is True  # both seeds: 0, not > 0
+    assert got["per_seed"][3]["ci95_low"] < -1.0  # +1, -1: Student-t, not Wilson on a signed difference
+    with pytest.raises(ValueError, match="no episode in common"):
+        recipes.paired_spl({0: {"a": 1.0}}, {0: {"b": 1.0}})
+
+
+def _val(path: Path, spl: dict[str, float]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"episodes": [{"episode_id": k, "spl": v, "success": v > 0} for k, v in spl.items()]}))
+
+
+def test_comparisons_pair_each_recipe_with_ppo_at_equal_steps_and_with_the_start(tmp_path):
+    recipes = _recipes()
+    _val(tmp_path / "start.val.json", {"a": 0.5, "b": 0.5})
+    _val(tmp_path / "ppo-s0" / "snap-u00130.val.json", {"a": 0.4, "b": 0.6})
+    _val(tmp_path / "teacher-s0" / "snap-u00130.val.json", {"a": 0.6, "b": 0.8})
+    _val(tmp_path / "teacher-s1" / "snap-u00130.val.json", {"a": 0.0, "b": 0.0})  # no ppo-s1: not against ppo
+    _val(tmp_path / "teacher-s0" / "snap-u00999.val.json", {"a": 0.0, "b": 0.0})  # another schedule: left out
+    got = recipes.comparisons(tmp_path, {130})
+    steps = 130 * recipes.STEPS_PER_UPDATE
+    assert set(got) == {"ppo - start", "teacher - start", "teacher - ppo"}
+    assert got["teacher - ppo"][steps]["seeds"] == [0]
+    assert got["teacher - ppo"][steps]["mean_over_seeds"]["mean"] == pytest.approx(0.2)
+    assert got["teacher - start"][steps]["seeds"] == [0, 1]
+    assert got["teacher - start"][steps]["mean_over_seeds"]["mean"] == pytest.approx((0.2 - 0.5) / 2)
