@@ -147,7 +147,8 @@ def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, 
     """SPL of ``runs`` minus ``baseline`` on the same episodes (``{seed: {episode id: SPL}}`` each; a baseline with
     one entry under seed -1, the start, serves every seed): per seed and averaged over the seeds (each episode's
     difference averaged first), each with its 95 % Student-t interval over the episodes; ``holds_every_seed``: the
-    mean's sign is the same on every seed. The interval covers which episodes were drawn, not the training seed."""
+    mean has the same sign, not 0, on every seed. The interval covers which episodes were drawn, not the training
+    seed."""
     def base(seed: int) -> dict[str, float]:
         return baseline[seed] if seed in baseline else baseline[-1]
 
@@ -158,9 +159,9 @@ def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, 
     diff = {s: [runs[s][i] - base(s)[i] for i in ids] for s in seeds}
     per_seed = {s: mean_ci95(d, lower=None, wilson=False) for s, d in diff.items()}
     mean = mean_ci95([sum(v) / len(v) for v in zip(*diff.values())], lower=None, wilson=False)
-    signs = {m["mean"] > 0 for m in per_seed.values()}
+    signs = {(m["mean"] > 0) - (m["mean"] < 0) for m in per_seed.values()}
     return {"episodes": len(ids), "seeds": seeds, "per_seed": per_seed, "mean_over_seeds": mean,
-            "holds_every_seed": len(signs) == 1}
+            "holds_every_seed": len(signs) == 1 and 0 not in signs}
 
 
 def comparisons(out: Path, marks: set[int]) -> dict:

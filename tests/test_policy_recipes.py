@@ -41,7 +41,9 @@ def test_paired_spl_averages_each_episode_over_seeds_and_checks_the_sign_per_see
 def test_paired_spl_against_one_start_serves_every_seed_and_needs_common_episodes():
     recipes = _recipes()
     got = recipes.paired_spl({0: {"a": 1.0, "b": 0.0}, 3: {"a": 1.0, "b": 0.0}}, {-1: {"a": 0.0, "b": 1.0}})
-    assert got["mean_over_seeds"]["mean"] == 0.0 and got["holds_every_seed"] is True  # both seeds: 0, not > 0
+    assert got["mean_over_seeds"]["mean"] == 0.0 and got["holds_every_seed"] is False  # 0 on both: no sign
+    worse = recipes.paired_spl({0: {"a": 0.1, "b": 0.2}, 1: {"a": 0.0, "b": 0.3}}, {-1: {"a": 0.5, "b": 0.5}})
+    assert worse["holds_every_seed"] is True  # below the start on both seeds
     assert got["per_seed"][3]["ci95_low"] < -1.0  # +1, -1: Student-t, not Wilson on a signed difference
     with pytest.raises(ValueError, match="no episode in common"):
         recipes.paired_spl({0: {"a": 1.0}}, {0: {"b": 1.0}})
