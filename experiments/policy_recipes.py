@@ -143,6 +143,18 @@ def _episode_spl(path: Path) -> dict[str, float]:
     return {str(e["episode_id"]): float(e["spl"]) for e in json.loads(path.read_text())["episodes"]}
 
 
+def snapshots(out: Path, marks: set[int]) -> dict[str, dict[int, Path]]:
+    """``{run name: {update: its val json}}`` of every ``<recipe>-s<seed>`` run under ``out``, only the updates in
+    ``marks`` (snapshots of another --steps / --snapshot-steps schedule are left out), runs without any left out."""
+    found: dict[str, dict[int, Path]] = {}
+    for run_dir in sorted(p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
+        for val in sorted(run_dir.glob("snap-u*.val.json")):
+            update = int(val.name[len("snap-u"):].split(".")[0])
+            if update in marks:
+                found.setdefault(run_dir.name, {})[update] = val
+    return found
+
+
 def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, float]]) -> dict:
     """SPL of ``runs`` minus ``baseline`` on the same episodes (``{seed: {episode id: SPL}}`` each; a baseline with
     one entry under seed -1, the start, serves every seed): per seed and averaged over the seeds (each episode's
@@ -167,42 +179,33 @@ def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, 
 def comparisons(out: Path, marks: set[int]) -> dict:
     """Every recipe against plain PPO at each snapshot both reached (on the seeds both have) and against the start
     policy: ``{"<recipe> - ppo": {env steps: paired_spl}, "<recipe> - start": ...}``."""
-    vals: dict[str, dict[int, dict[int, Path]]] = {}  # recipe -> update -> seed -> val json
-    for run_dir in (p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
-        recipe, seed = run_dir.name.rsplit("-s", 1)
-        for val in run_dir.glob("snap-u*.val.json"):
-            update = int(val.name[len("snap-u"):].split(".")[0])
-            if update in marks:
-                vals.setdefault(recipe, {}).setdefault(update, {})[int(seed)] = val
-    start = out / "start.val.json"
+    spl: dict[str, dict[int, dict[int, dict[str, float]]]] = {}  # recipe -> update -> seed -> {episode: SPL}
+    for name, by_update in snapshots(out, marks).items():
+        recipe, seed = name.rsplit("-s", 1)
+        for update, val in by_update.items():
+            spl.setdefault(recipe, {}).setdefault(update, {})[int(seed)] = _episode_spl(val)
+    start = {-1: _episode_spl(out / "start.val.json")} if (out / "start.val.json").exists() else None
     result: dict = {}
-    for recipe, by_update in sorted(vals.items()):
-        for update, seeds in sorted(by_update.items()):
+    for recipe, by_update in sorted(spl.items()):
+        for update, mine in sorted(by_update.items()):
             steps = update * STEPS_PER_UPDATE
-            mine = {s: _episode_spl(p) for s, p in seeds.items()}
-            if start.exists():
-                result.setdefault(f"{recipe} - start", {})[steps] = paired_spl(mine, {-1: _episode_spl(start)})
-            ppo = vals.get("ppo", {}).get(update, {})
-            common = sorted(set(seeds) & set(ppo))
+            if start:
+                result.setdefault(f"{recipe} - start", {})[steps] = paired_spl(mine, start)
+            ppo = spl.get("ppo", {}).get(update, {})
+            common = sorted(set(mine) & set(ppo))
             if recipe != "ppo" and common:
                 result.setdefault(f"{recipe} - ppo", {})[steps] = paired_spl(
-                    {s: mine[s] for s in common}, {s: _episode_spl(ppo[s]) for s in common})
+                    {s: mine[s] for s in common}, {s: ppo[s] for s in common})
     return result
 
 
 def summary(args: argparse.Namespace) -> dict:
     out = Path(args.out)
+    marks = set(snapshot_marks(args))
     result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
-                    "runs": {}}
-    marks = set(snapshot_marks(args))  # snapshots of another --steps / --snapshot-steps schedule are left out
-    for run_dir in sorted(p for p in out.iterdir() if p.is_dir() and "-s" in p.name):
-        points = []
-        for val in sorted(run_dir.glob("snap-u*.val.json")):
-            update = int(val.name[len("snap-u"):].split(".")[0])
-            if update in marks:
-                points.append({"update": update, "env_steps": update * STEPS_PER_UPDATE, **_point(val)})
-        if points:
-            result["runs"][run_dir.name] = points
+                    "runs": {name: [{"update": u, "env_steps": u * STEPS_PER_UPDATE, **_point(val)}
+                                    for u, val in sorted(by_update.items())]
+                             for name, by_update in snapshots(out, marks).items()}}
     result["paired_spl"] = comparisons(out, marks)
     return result
 
