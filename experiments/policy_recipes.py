@@ -39,7 +39,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mapless.task.metrics import mean_ci95, wilson_ci95
+from mapless.task.metrics import mean_ci95, paired_difference, wilson_ci95
 
 RECIPES = {
     "ppo": [],
@@ -168,12 +168,10 @@ def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, 
     ids = sorted(set.intersection(*(set(runs[s]) & set(base(s)) for s in seeds)))
     if not ids:
         raise ValueError("paired_spl: no episode in common")
-    diff = {s: [runs[s][i] - base(s)[i] for i in ids] for s in seeds}
-    per_seed = {s: mean_ci95(d, lower=None, wilson=False) for s, d in diff.items()}
-    mean = mean_ci95([sum(v) / len(v) for v in zip(*diff.values())], lower=None, wilson=False)
-    signs = {(m["mean"] > 0) - (m["mean"] < 0) for m in per_seed.values()}
-    return {"episodes": len(ids), "seeds": seeds, "per_seed": per_seed, "mean_over_seeds": mean,
-            "holds_every_seed": len(signs) == 1 and 0 not in signs}
+    got = paired_difference({s: [runs[s][i] for i in ids] for s in seeds},
+                            {s: [base(s)[i] for i in ids] for s in seeds})
+    return {"episodes": len(ids), "seeds": seeds, "per_seed": got["per_seed"],
+            "mean_over_seeds": got["mean_over_seeds"], "holds_every_seed": got["sign_every_seed"] != 0}
 
 
 def comparisons(out: Path, marks: set[int]) -> dict:

@@ -6,8 +6,8 @@
    inference (its cost barely grows with the batch on 2 cores: the LSTM and FC weights are read once per call).
 2. **Network options** on one thread, medians of repeated calls: one inference step (``act``) at 6 and 12 envs, and
    one PPO mini-batch forward + backward (64 steps x 3 envs) for the eager float32 model, bfloat16 autocast,
-   ``torch.compile`` of the encoder (inductor; compile time reported), and smaller inputs (shortest edge 48 and 32 instead of 64)
-   that would need a retrained policy.
+   ``torch.compile`` of the encoder (inductor; compile time reported), and smaller inputs (shortest edge 48 and 32
+   instead of 64) that would need a retrained policy.
 
 Prints one JSON object. Stop background training first (the figures are wall-clock rates on shared cores)::
 

@@ -48,7 +48,7 @@ from mapless.config import get_preset
 from mapless.eval.runner import evaluate_agent
 from mapless.plain import write_json
 from mapless.task.episodes import generate_split_episodes
-from mapless.task.metrics import mean_ci95
+from mapless.task.metrics import mean_ci95, paired_difference as paired_difference_items
 from mapless.vo.datasets import PairShardDataset
 from mapless.vo.metrics import evaluate_vo
 from mapless.vo.model import load_vo_checkpoint
@@ -83,29 +83,29 @@ def _headline_pairs(pairs: dict) -> dict[str, list[float]]:
     return out
 
 
-def mean_interval(values: list[float], difference: bool = False) -> dict[str, float]:
-    """Mean and its 95 % interval over ``values`` (evaluation pairs or episodes, ``n`` of them):
-    ``mapless.task.metrics.mean_ci95`` without bounds (Wilson for success rates, Student-t otherwise);
-    ``difference``: paired differences, Student-t always."""
-    got = mean_ci95(values, lower=None, wilson=not difference)
+def _interval(got: dict[str, float]) -> dict[str, float]:
+    """``mean_ci95``'s result in this benchmark's form: ``{"mean", "ci": [low, high], "n"}``."""
     return {"mean": got["mean"], "ci": [got["ci95_low"], got["ci95_high"]], "n": got["n"]}
+
+
+def mean_interval(values: list[float]) -> dict[str, float]:
+    """Mean and its 95 % interval over ``values`` (evaluation pairs or episodes, ``n`` of them):
+    ``mapless.task.metrics.mean_ci95`` without bounds (Wilson for success rates, Student-t otherwise)."""
+    return _interval(mean_ci95(values, lower=None))
 
 
 def paired_difference(worse: dict[int, dict], better: dict[int, dict], keys: tuple[str, ...] = tuple(HEADLINE)) -> dict:
     """``worse - better`` of each of ``keys`` (default: the headline errors) on the same evaluation items (pairs or
-    episodes): per seed and averaged over the seeds (each item's difference averaged over seeds first), each with a
-    95 % interval over the items. The interval covers which items were drawn, not which training seed:
-    ``holds_every_seed`` says whether the sign is the same on every seed."""
-    out: dict = {"per_seed": {}, "mean_over_seeds": {}, "holds_every_seed": {}}
-    seeds = sorted(worse)
-    for seed in seeds:
-        out["per_seed"][seed] = {k: mean_interval([w - b for w, b in zip(worse[seed][k], better[seed][k])], True)
-                                 for k in keys}
+    episodes), by ``mapless.task.metrics.paired_difference``: per seed and averaged over the seeds, each with a
+    95 % interval over the items. ``holds_every_seed``: the difference is positive (the paper's direction) on every
+    seed."""
+    out: dict = {"per_seed": {seed: {} for seed in sorted(worse)}, "mean_over_seeds": {}, "holds_every_seed": {}}
     for k in keys:
-        averaged = [statistics.fmean(values) for values in
-                    zip(*([w - b for w, b in zip(worse[s][k], better[s][k])] for s in seeds))]
-        out["mean_over_seeds"][k] = mean_interval(averaged, True)
-        out["holds_every_seed"][k] = all(out["per_seed"][s][k]["mean"] > 0 for s in seeds)
+        got = paired_difference_items({s: w[k] for s, w in worse.items()}, {s: b[k] for s, b in better.items()})
+        for seed, interval in got["per_seed"].items():
+            out["per_seed"][seed][k] = _interval(interval)
+        out["mean_over_seeds"][k] = _interval(got["mean_over_seeds"])
+        out["holds_every_seed"][k] = got["sign_every_seed"] == 1
     return out
 
 

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from mapless.task.metrics import mean_ci95, soft_spl, spl, success, wilson_ci95
+from mapless.task.metrics import mean_ci95, paired_difference, soft_spl, spl, success, wilson_ci95
 
 Z95 = 1.959963984540054
 T975_DF3 = 3.1824463052837078
@@ -147,3 +147,41 @@ def test_mean_ci95_of_nothing_is_nan_with_n_zero():
     out = mean_ci95([])
     assert out["n"] == 0
     assert math.isnan(out["mean"]) and math.isnan(out["ci95_low"]) and math.isnan(out["ci95_high"])
+
+
+# ------------------------------------------------------------------------------------- paired_difference
+def test_paired_difference_per_seed_and_each_item_averaged_over_seeds_first():
+    # seed 0: a - b = +1, +3, +2, +6 (mean 3, sd sqrt(14/3)); seed 1: +1, -1, +2, -2 (mean 0).
+    a = {0: [2.0, 4.0, 3.0, 7.0], 1: [1.0, 0.0, 3.0, 0.0]}
+    b = {0: [1.0, 1.0, 1.0, 1.0], 1: [0.0, 1.0, 1.0, 2.0]}
+    got = paired_difference(a, b)
+    assert got["seeds"] == [0, 1] and got["items"] == 4
+    half = T975_DF3 * math.sqrt(14.0 / 3.0) / 2.0
+    assert got["per_seed"][0]["mean"] == pytest.approx(3.0)
+    assert got["per_seed"][0]["ci95_low"] == pytest.approx(3.0 - half)
+    assert got["per_seed"][1]["mean"] == pytest.approx(0.0)
+    # item by item over the seeds: (1+1)/2, (3-1)/2, (2+2)/2, (6-2)/2 = 1, 1, 2, 2 -> mean 1.5, sd sqrt(1/3)
+    half = T975_DF3 * math.sqrt(1.0 / 3.0) / 2.0
+    assert got["mean_over_seeds"]["mean"] == pytest.approx(1.5)
+    assert got["mean_over_seeds"]["ci95_high"] == pytest.approx(1.5 + half)
+    assert got["sign_every_seed"] == 0  # seed 1's mean is exactly 0: no sign
+
+
+def test_paired_difference_sign_every_seed_and_signed_intervals():
+    assert paired_difference({0: [1.0, 2.0], 5: [0.5, 0.5]}, {0: [0.0, 0.0], 5: [0.0, 0.0]})["sign_every_seed"] == 1
+    worse = paired_difference({0: [0.0, 0.0], 1: [0.0, 1.0]}, {0: [1.0, 0.5], 1: [1.0, 1.0]})
+    assert worse["sign_every_seed"] == -1
+    mixed = paired_difference({0: [1.0], 1: [0.0]}, {0: [0.0], 1: [1.0]})
+    assert mixed["sign_every_seed"] == 0 and mixed["mean_over_seeds"]["mean"] == 0.0
+    # 0 / 1 differences are Student-t, not Wilson, and not clipped at 0
+    flips = paired_difference({0: [1.0, 0.0, 1.0, 0.0]}, {0: [0.0, 1.0, 0.0, 1.0]})["per_seed"][0]
+    assert flips["ci95_low"] < -1.0 and flips["ci95_high"] > 1.0
+
+
+def test_paired_difference_refuses_unpaired_inputs():
+    with pytest.raises(ValueError, match="seeds"):
+        paired_difference({0: [1.0]}, {1: [1.0]})
+    with pytest.raises(ValueError, match="seed 0 has 2 items against 1"):
+        paired_difference({0: [1.0, 2.0]}, {0: [1.0]})
+    with pytest.raises(ValueError, match="different numbers of items"):
+        paired_difference({0: [1.0], 1: [1.0, 2.0]}, {0: [1.0], 1: [1.0, 2.0]})

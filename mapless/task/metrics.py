@@ -11,6 +11,7 @@ distances between consecutive positions) and d_T the final geodesic distance:
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -76,3 +77,29 @@ def mean_ci95(values: list[float] | np.ndarray, lower: float | None = 0.0, upper
         half = float(t_dist.ppf(0.975, n - 1)) * float(x.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
         lo, hi = max(floor, mean - half), min(upper, mean + half)
     return {"mean": mean, "ci95_low": float(lo), "ci95_high": float(hi), "n": n}
+
+
+def paired_difference(a: Mapping[int, Sequence[float]], b: Mapping[int, Sequence[float]]) -> dict:
+    """``a - b`` item by item for each training seed, where ``a[seed]`` and ``b[seed]`` hold one value per
+    evaluation item (episode or VO pair) in the same order: per seed and averaged over the seeds (each item's
+    difference averaged over the seeds first), each ``mean_ci95`` (Student-t, unbounded) over the items. The
+    interval covers which items were drawn, not which seed trained: ``sign_every_seed`` is +1 (-1) when every
+    seed's mean difference is positive (negative), 0 when the signs differ or one is 0.
+
+    Raises ValueError when ``a`` and ``b`` hold different seeds or a seed's item counts differ."""
+    seeds = sorted(a)
+    if not seeds or seeds != sorted(b):
+        raise ValueError(f"paired_difference: seeds {seeds} and {sorted(b)} differ (or none)")
+    diff = {}
+    for seed in seeds:
+        x, y = np.asarray(a[seed], dtype=np.float64), np.asarray(b[seed], dtype=np.float64)
+        if x.shape != y.shape or x.ndim != 1:
+            raise ValueError(f"paired_difference: seed {seed} has {x.size} items against {y.size}")
+        diff[seed] = x - y
+    if len({d.size for d in diff.values()}) != 1:
+        raise ValueError("paired_difference: the seeds were evaluated on different numbers of items")
+    per_seed = {s: mean_ci95(d, lower=None, wilson=False) for s, d in diff.items()}
+    signs = {(m["mean"] > 0) - (m["mean"] < 0) for m in per_seed.values()}  # NaN: 0
+    return {"seeds": seeds, "items": int(next(iter(diff.values())).size), "per_seed": per_seed,
+            "mean_over_seeds": mean_ci95(np.mean(np.stack(list(diff.values())), axis=0), lower=None, wilson=False),
+            "sign_every_seed": signs.pop() if len(signs) == 1 else 0}
