@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -82,12 +83,18 @@ def mapless(*args: str) -> list[str]:
     return [sys.executable, "-m", "mapless.cli", *args]
 
 
+EVAL_WORKERS = min(2, os.cpu_count() or 1)
+"""Processes of each val evaluation (``mapless eval --workers``; the same result as one, in about half the time on
+2 cores, while no training runs beside it)."""
+
+
 def evaluate(checkpoint: Path, episodes: int) -> Path | None:
     out = checkpoint.with_suffix(".val.json")
     if out.exists():
         return out
     code = run(mapless("eval", "--agent", "gt-policy", "--policy-checkpoint", str(checkpoint), "--split", "val",
-                       "--episodes", str(episodes), "--json", str(out), "--figures", str(out.parent / "figures")))
+                       "--episodes", str(episodes), "--workers", str(EVAL_WORKERS), "--json", str(out),
+                       "--figures", str(out.parent / "figures")))
     return out if code == 0 else None
 
 

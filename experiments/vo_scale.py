@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -144,7 +145,7 @@ def evaluate_agents(args: argparse.Namespace, runs: dict) -> dict:
             spec = AgentSpec("vo", config, policy_checkpoint=args.policy, vo_checkpoint=checkpoint, tta=True,
                              odometry="learned")
             evaluate_agent(spec, episodes, source=f"procedural apartment {args.agent_split}", family="apartment",
-                           progress=not args.quiet).write(path)
+                           progress=not args.quiet, workers=args.agent_workers).write(path)
         paths[(name, seed)] = path
     return paths
 
@@ -267,6 +268,8 @@ def main() -> None:
     parser.add_argument("--agent-episodes", type=int, default=200,
                         help="episodes the paper's agent (the policy + each VO, TTA) is evaluated on (0: none)")
     parser.add_argument("--agent-split", default="val")
+    parser.add_argument("--agent-workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="processes of each agent evaluation (default: 2 where there are 2 cores; the same result)")
     parser.add_argument("--policy", default=str(shipped_path("policy")), help="the agent's policy checkpoint")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()

@@ -62,6 +62,11 @@ class PolicyAgent:
         """The tracked goal, agent-frame (x right, z backward) metres."""
         return self.goals.goal_xz[0]
 
+    def reseed(self, seed: int) -> None:
+        """Restart the sampling stream at ``seed`` (the evaluation calls it with its seed + the episode's index at
+        each reset, so a sampled episode does not depend on the episodes run before it)."""
+        self.generator.manual_seed(seed)
+
     def reset(self) -> None:
         self.odometry_status: Counter[str] = Counter()
         self.state = self.model.initial_state(1)

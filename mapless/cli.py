@@ -321,7 +321,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     episodes, source, family = _episodes(args, config)
     figures_dir = _figures_next_to(args.json, args.figures)
     result = evaluate_agent(spec, episodes, source=source, family=family, scenes_dir=args.scenes_dir,
-                            seed=args.seed, figures_dir=figures_dir)
+                            seed=args.seed, figures_dir=figures_dir, workers=args.workers)
     # After the run: an input error found while the envs start stays the only line (see the module docstring).
     print(f"mapless eval: ran {_taken(episodes, source, args, config.episodes.episodes_per_scene)}", file=sys.stderr)
     if args.json and args.json != "-":
@@ -725,7 +725,11 @@ COMMANDS = [
         ODOMETRY, CALIBRATION, REDWOOD_TABLE,
         arg("--threads", type=thread_count, default=1,
             help="torch threads (default: 1, batch-1 inference; at most the CPU count)"),
-        arg("--sample", action="store_true", help="sample the policy's actions instead of the argmax"),
+        arg("--workers", type=thread_count, default=1,
+            help="processes the episodes are spread over, each with its own env and agent and --threads threads "
+                 "(default: 1; at most the CPU count); the same result, episode for episode"),
+        arg("--sample", action="store_true", help="sample the policy's actions instead of the argmax (each "
+            "episode's draws seeded by --seed + its index)"),
         arg("--json", default="-", help="result JSON path (default: '-', stdout)"),
         arg("--figures", default=None, help="folder for top-down maps (default: next to --json)"),
         arg("--seed", type=non_negative_int, default=0, help="episode i runs with seed + i (default: 0)"),

@@ -4,16 +4,21 @@ Each episode ``i`` runs from ``env.reset(seed=seed + i, options={"episode_index"
 alone and results do not depend on which episodes ran before. The result JSON holds the config, seed, software
 versions, per-episode metrics (success, spl, soft_spl, distance_to_goal, geodesic_distance, path_length, steps,
 collisions) and their means with 95 % intervals.
+
+``evaluate_agent(..., workers=N)`` spreads the episodes over N spawned processes (blocks of consecutive episodes,
+so a worker keeps its house loaded; no GL context is inherited, as in ``mapless.task.vector_env``), each with its
+own env and agent built from the same ``AgentSpec``: the result is the one process's, episode for episode.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import multiprocessing as mp
 import platform
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -21,6 +26,8 @@ import numpy as np
 from tqdm import tqdm
 
 from mapless.agent import AgentSpec, build_agent
+from mapless.config import Config
+from mapless.errors import MaplessError
 from mapless.eval.result import EvalResult
 from mapless.geometry import compose
 from mapless.task.env import PointNavEnv
@@ -68,6 +75,9 @@ def run_episode(env: PointNavEnv, agent: Agent, index: int, seed: int, *,
     trajectory, actions and (``record_frames``) observations."""
     obs, info = env.reset(seed=seed + index, options={"episode_index": index})
     agent.reset()
+    reseed = getattr(agent, "reseed", None)
+    if reseed is not None:  # an agent that samples: its draws depend on the episode, not on the ones before
+        reseed(seed + index)
     positions = [info["pose"][[0, 2]]]
     frames = [obs] if record_frames else []
     actions: list[int] = []
@@ -155,8 +165,6 @@ def evaluate(
     result names top-down maps of the first ``max_maps`` episodes and a success-vs-distance plot there, which
     ``result.write_figures()`` writes: after the result itself, so that no figure can lose it. Map file names
     hold the episode's index and its id reduced to a safe slug (``figure_name``): ids come from data, never paths."""
-    from mapless.eval.figures import plot_success_vs_distance, plot_topdown
-
     n = len(env.episodes) if count is None else min(count, len(env.episodes))
     records = []
     maps = []
@@ -165,24 +173,92 @@ def evaluate(
         rec = run_episode(env, agent, i, seed)
         records.append(rec.metrics)
         if figures_dir is not None and i < max_maps:
-            maps.append((rec, env.scene.navgrid, env.goal_position[[0, 2]].copy()))
-        running = np.mean([r["success"] for r in records]), np.mean([r["spl"] for r in records])
-        bar.set_postfix(success=f"{running[0]:.3f}", spl=f"{running[1]:.3f}")
-    # Figures are written only once every episode has run (and the result is kept), so a failed run leaves
-    # earlier figures untouched.
+            maps.append(_map_of(env, rec))
+        _show_running(bar, records)
+    return _result(env.config, agent_name, seed, records, maps, figures_dir)
+
+
+def _map_of(env: PointNavEnv, rec: EpisodeRecord) -> tuple:
+    """What an episode's top-down map needs: its record (without frames), the house's grid and the goal."""
+    return (replace(rec, frames=[]), env.scene.navgrid, env.goal_position[[0, 2]].copy())
+
+
+def _show_running(bar: tqdm, records: list[dict[str, Any]]) -> None:
+    if records:
+        bar.set_postfix(success=f"{np.mean([r['success'] for r in records]):.3f}",
+                        spl=f"{np.mean([r['spl'] for r in records]):.3f}")
+
+
+def _result(config: Config, agent_name: str, seed: int, records: list[dict[str, Any]], maps: list[tuple],
+            figures_dir: str | Path | None) -> EvalResult:
+    """The result of ``records`` (episode order), naming the figures its ``write_figures`` will draw: the maps'
+    episodes, then success vs distance. Figures are written only after the result itself (and only once every
+    episode has run), so a failed run leaves earlier figures untouched and no figure can lose a result."""
+    from mapless.eval.figures import plot_success_vs_distance, plot_topdown
+
     jobs = []
     for i, (rec, grid, goal_xz) in enumerate(maps):
         path = Path(figures_dir) / figure_name(i, rec.metrics["episode_id"])
         jobs.append((str(path), functools.partial(
             plot_topdown, grid, path, true_xz=rec.positions_xz, estimated_xz=rec.estimated_xz,
-            start_xz=rec.positions_xz[0], goal_xz=goal_xz, success_distance_m=env.config.task.success_distance_m,
+            start_xz=rec.positions_xz[0], goal_xz=goal_xz, success_distance_m=config.task.success_distance_m,
             episode=rec.metrics, agent_name=agent_name, collided=rec.collided)))
     if figures_dir is not None and records:
         path = Path(figures_dir) / "success_vs_distance.png"
         jobs.append((str(path), functools.partial(plot_success_vs_distance, records, path, agent_name=agent_name)))
-    return EvalResult(agent=agent_name, preset=env.config.name, seed=seed, num_episodes=n,
+    return EvalResult(agent=agent_name, preset=config.name, seed=seed, num_episodes=len(records),
                       aggregate=aggregate(records), episodes=records, figures=[p for p, _ in jobs],
-                      config=env.config.to_dict(), versions=software_versions(), figure_jobs=jobs)
+                      config=config.to_dict(), versions=software_versions(), figure_jobs=jobs)
+
+
+# A worker process's env and agent (``evaluate_agent`` with workers > 1), built once by its pool initializer.
+_worker: dict[str, Any] = {}
+
+
+def _worker_start(spec: AgentSpec, episodes: list[Episode], scenes_dir: str | Path | None, source: str,
+                  threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
+    _worker.update(env=env, agent=build_agent(spec, env))
+
+
+def _worker_run(job: tuple[range, int, int]) -> list[tuple[dict[str, Any], tuple | None]]:
+    """Episodes ``indices`` in order: each one's metrics, and its map's inputs where its index < ``max_maps``."""
+    indices, seed, max_maps = job
+    env, agent = _worker["env"], _worker["agent"]
+    out = []
+    for i in indices:
+        rec = run_episode(env, agent, i, seed)
+        out.append((rec.metrics, _map_of(env, rec) if i < max_maps else None))
+    return out
+
+
+def _evaluate_parallel(spec: AgentSpec, episodes: list[Episode], *, workers: int, scenes_dir: str | Path | None,
+                       source: str, seed: int, figures_dir: str | Path | None, max_maps: int,
+                       progress: bool) -> EvalResult:
+    n = len(episodes)
+    block = max(1, math.ceil(n / (4 * workers)))  # a few blocks per worker: balanced, few house loads each
+    jobs = [(range(s, min(n, s + block)), seed, max_maps if figures_dir is not None else 0)
+            for s in range(0, n, block)]
+    import torch
+
+    threads = max(1, min(torch.get_num_threads(), (mp.cpu_count() or 1) // workers))
+    records: list[dict[str, Any]] = []
+    maps = []
+    bar = tqdm(total=n, desc=f"eval {spec.name} ({workers} workers)", file=sys.stderr, disable=not progress)
+    with mp.get_context("spawn").Pool(workers, initializer=_worker_start,
+                                      initargs=(spec, episodes, scenes_dir, source, threads)) as pool:
+        for done in pool.imap(_worker_run, jobs):  # in order: the records keep the episodes' order
+            for metrics, map_inputs in done:
+                records.append(metrics)
+                if map_inputs is not None:
+                    maps.append(map_inputs)
+            bar.update(len(done))
+            _show_running(bar, records)
+    bar.close()
+    return _result(spec.config, spec.name, seed, records, maps, figures_dir)
 
 
 FIGURE_ID_CHARS = 40
@@ -207,16 +283,26 @@ def evaluate_agent(
     seed: int = 0,
     figures_dir: str | Path | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> EvalResult:
     """Build the env and ``spec``'s agent for ``episodes`` and evaluate it (``evaluate``); the result records the
-    episodes' ``source`` (and procedural ``family``) and describes the agent's checkpoints. What ``mapless eval``
-    runs; benchmarks call it directly."""
-    env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
-    try:
-        result = evaluate(env, build_agent(spec, env), agent_name=spec.name, seed=seed, figures_dir=figures_dir,
-                          progress=progress)
-    finally:
-        env.close()
+    episodes' ``source`` (and procedural ``family``) and describes the agent's checkpoints. ``workers`` > 1: the
+    episodes run in that many spawned processes, each with its own env and agent (torch threads: this process's,
+    at most the CPU count / ``workers`` each), with the same result. What ``mapless eval`` runs; benchmarks call it
+    directly."""
+    if workers < 1:
+        raise MaplessError(f"evaluate_agent: workers must be >= 1, got {workers}")
+    if workers > 1 and len(episodes) > 1:
+        result = _evaluate_parallel(spec, episodes, workers=min(workers, len(episodes)), scenes_dir=scenes_dir,
+                                    source=source, seed=seed, figures_dir=figures_dir, max_maps=12,
+                                    progress=progress)
+    else:
+        env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
+        try:
+            result = evaluate(env, build_agent(spec, env), agent_name=spec.name, seed=seed,
+                              figures_dir=figures_dir, progress=progress)
+        finally:
+            env.close()
     result.episodes_source = source
     result.episodes_family = family
     described = spec.describe()
