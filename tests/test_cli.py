@@ -349,6 +349,28 @@ def _file_with_missing_second_scene(episodes_file: Path, path: Path) -> Path:
     return path
 
 
+def test_an_eval_with_workers_that_fails_mid_run_is_one_error_line(tmp_path, episodes_file, capsys):
+    bad = _file_with_missing_second_scene(episodes_file, tmp_path / "mid.json.gz")
+    out = tmp_path / "r.json"
+    assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(bad), "--workers", "2",
+                 "--json", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].startswith("mapless: error:") and "ghost.glb" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_eval_with_workers_writes_the_one_process_result(tmp_path, episodes_file, capsys):
+    results = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"r{workers}.json"
+        assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),
+                     "--workers", workers, "--json", str(out)]) == 0
+        results.append(strict_json(out.read_text()))
+    assert results[1]["episodes"] == results[0]["episodes"] and results[1]["num_episodes"] == 3
+    assert sorted(p.name for p in (tmp_path / "r2_figures").iterdir()) == \
+        sorted(p.name for p in (tmp_path / "r1_figures").iterdir())
+
+
 def test_failed_eval_leaves_an_existing_result_json_untouched(tmp_path, episodes_file, capsys):
     out = tmp_path / "r.json"
     assert main(["eval", "--agent", "planner", "--preset", "tiny", "--episodes-file", str(episodes_file),

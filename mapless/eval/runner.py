@@ -220,13 +220,18 @@ def _worker_start(spec: AgentSpec, episodes: list[Episode], scenes_dir: str | Pa
     import torch
 
     torch.set_num_threads(threads)
-    env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
-    _worker.update(env=env, agent=build_agent(spec, env))
+    try:
+        env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
+        _worker.update(env=env, agent=build_agent(spec, env))
+    except Exception as error:  # raised by the first job: an initializer that raises makes the pool respawn forever
+        _worker["error"] = error
 
 
 def _worker_run(job: tuple[range, int, int]) -> list[tuple[dict[str, Any], tuple | None]]:
     """Episodes ``indices`` in order: each one's metrics, and its map's inputs where its index < ``max_maps``."""
     indices, seed, max_maps = job
+    if "error" in _worker:
+        raise _worker["error"]
     env, agent = _worker["env"], _worker["agent"]
     out = []
     for i in indices:
@@ -247,9 +252,9 @@ def _evaluate_parallel(spec: AgentSpec, episodes: list[Episode], *, workers: int
     threads = max(1, min(torch.get_num_threads(), (mp.cpu_count() or 1) // workers))
     records: list[dict[str, Any]] = []
     maps = []
-    bar = tqdm(total=n, desc=f"eval {spec.name} ({workers} workers)", file=sys.stderr, disable=not progress)
-    with mp.get_context("spawn").Pool(workers, initializer=_worker_start,
-                                      initargs=(spec, episodes, scenes_dir, source, threads)) as pool:
+    with (tqdm(total=n, desc=f"eval {spec.name} ({workers} workers)", file=sys.stderr, disable=not progress) as bar,
+          mp.get_context("spawn").Pool(workers, initializer=_worker_start,
+                                       initargs=(spec, episodes, scenes_dir, source, threads)) as pool):
         for done in pool.imap(_worker_run, jobs):  # in order: the records keep the episodes' order
             for metrics, map_inputs in done:
                 records.append(metrics)
@@ -257,7 +262,6 @@ def _evaluate_parallel(spec: AgentSpec, episodes: list[Episode], *, workers: int
                     maps.append(map_inputs)
             bar.update(len(done))
             _show_running(bar, records)
-    bar.close()
     return _result(spec.config, spec.name, seed, records, maps, figures_dir)
 
 
