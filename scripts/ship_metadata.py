@@ -68,7 +68,8 @@ def provenance(stages: list[dict]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--error-model-from", required=True, help="a copy of vo_cpu.pt holding its measured error model")
+    parser.add_argument("--error-model-from", required=True,
+                        help="a copy of vo_cpu.pt holding its measured error model")
     args = parser.parse_args()
     measured = torch.load(args.error_model_from, map_location="cpu", weights_only=True)
     vo = torch.load(SHIPPED / "vo_cpu.pt", map_location="cpu", weights_only=True)

@@ -426,5 +426,6 @@ def test_a_resume_reads_fields_its_checkpoint_predates_as_their_defaults(tmp_pat
     with pytest.raises(PolicyCheckpointError, match=r"last.pt.*goal_noise_fraction: 0.0 in the checkpoint, 0.5 now"):
         policy_train.check_policy_run(noisy, "ppo", tmp_path)
     wider = replace(config, policy=replace(config.policy, rnn_hidden=64), name="other")
-    with pytest.raises(PolicyCheckpointError, match=r"last.pt.*name: .tiny. in the checkpoint.*policy.rnn_hidden: 32 in the checkpoint, 64 now"):
+    expected = r"last.pt.*name: .tiny. in the checkpoint.*policy.rnn_hidden: 32 in the checkpoint, 64 now"
+    with pytest.raises(PolicyCheckpointError, match=expected):
         policy_train.check_policy_run(wider, "ppo", tmp_path)

@@ -17,7 +17,8 @@ Raw render and single env run in **one** spawned helper process under one ``LP_N
 core, the fair choice for a single process that may use every core); their runs alternate so machine drift hits
 both alike. The helper is a fresh process so that the setting holds even when the caller already made a GL
 context. The vector env has its own setting (``vector_lp_num_threads``, default 0: each worker rasterizes in its own
-thread, the processes give the parallelism). Each figure is the median of ``repeats`` timed runs, all runs reported, after a short warm-up.
+thread, the processes give the parallelism). Each figure is the median of ``repeats`` timed runs, all runs
+reported, after a short warm-up.
 
 ``bench_sim`` is the single entry point (the CLI prints ``json.dumps`` of its result); progress goes to stderr.
 """

@@ -44,7 +44,9 @@ def read_updates(path: str | Path) -> list[dict[str, Any]]:
 
 def _steps_label(steps: float, _position: int) -> str:
     """Axis label of an env-step count: 384k, 1.75M."""
-    return f"{steps / 1e6:.2f}M" if abs(steps) >= 1e6 else f"{steps / 1e3:.0f}k" if abs(steps) >= 1e3 else f"{steps:.0f}"
+    if abs(steps) >= 1e6:
+        return f"{steps / 1e6:.2f}M"
+    return f"{steps / 1e3:.0f}k" if abs(steps) >= 1e3 else f"{steps:.0f}"
 
 
 def plot_learning_curves(logs: list[str | Path], out: str | Path, *, labels: list[str] | None = None,

@@ -2,8 +2,9 @@
 
 For each episode the heuristic planner (``mapless.task.oracles.HeuristicPlanner``, ground truth) drives a
 ``PointNavEnv`` with sensors on and the config's full actuation and sensor noise. At each non-STOP step the
-odometry's estimate of the step's egomotion (from the observations before and after it and the action) is integrated with
-``mapless.geometry.compose`` from the true start pose, with dy set to 0 (the estimate stays at the start height).
+odometry's estimate of the step's egomotion (from the observations before and after it and the action) is
+integrated with ``mapless.geometry.compose`` from the true start pose, with dy set to 0 (the estimate stays at the
+start height).
 After the k-th such step (k = 1, 2, ...) the error is recorded against the true pose:
 
 * position error: x-z distance between estimated and true position, metres;
@@ -78,7 +79,8 @@ def odometry_drift(
     """Accumulated pose error of an odometry vs steps along planner trajectories (module docstring).
 
     ``make_odometry(env)`` builds the odometry for the env the episodes run in; ``max_steps`` caps the env steps
-    of each episode; ``progress`` shows a bar of episodes (``desc``) on stderr. Returns ``{'seed', 'tta' (None here; ``vo_drift`` sets it), 'num_episodes', 'episodes':
+    of each episode; ``progress`` shows a bar of episodes (``desc``) on stderr. Returns ``{'seed', 'tta' (None here;
+    ``vo_drift`` sets it), 'num_episodes', 'episodes':
     [{'episode_id', 'steps' (non-STOP steps), 'path_length_m' (true), 'position_error_m' [per step],
     'heading_error_rad' [per step, signed], 'final_position_error_m', 'final_heading_error_rad'}],
     'position_error_m' / 'heading_error_rad': {'step', 'count', 'mean', 'median', 'p25', 'p75'} over episodes

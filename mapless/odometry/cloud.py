@@ -107,7 +107,8 @@ def _box_sum(values: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], s
     if a1 > a0 and b1 > b0:
         top, bottom = slice(a0 + r0, a1 + r0), slice(a0 + r1, a1 + r1)
         left, right = slice(b0 + c0, b1 + c0), slice(b0 + c1, b1 + c1)
-        out[a0:a1, b0:b1] = integral[bottom, right] - integral[top, right] - integral[bottom, left] + integral[top, left]
+        out[a0:a1, b0:b1] = (integral[bottom, right] - integral[top, right]
+                             - integral[bottom, left] + integral[top, left])
     return out
 
 

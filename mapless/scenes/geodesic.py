@@ -234,7 +234,8 @@ def wedge_cells(apexes: np.ndarray, starts: np.ndarray, span: np.ndarray, n_rays
 
     Wedge w spans the directions [starts[w], starts[w] + span[w]] from ``apexes[w]`` (all (W,), radians,
     apexes (W, 2)); ``n_rays`` rays are cast at even angles in each; a cell centre counts when both rays around
-    it reach past it, or, when only one does (a shadow's edge passes between them), by an exact test. With ``cones`` ((W, 2): mid, half), only cells whose line from the apex supports
+    it reach past it, or, when only one does (a shadow's edge passes between them), by an exact test. With
+    ``cones`` ((W, 2): mid, half), only cells whose line from the apex supports
     that node's corner count (the cone widened by the cell's angular half-size, at most WIDEN_RAD).
     """
     w_n = len(apexes)
@@ -312,7 +313,8 @@ def in_view(apexes: np.ndarray, starts: np.ndarray, span: np.ndarray, segs: np.n
     centre = (starts + span / 2)[:, None]
     gap = np.abs((np.arctan2(cz, cx) - centre + np.pi) % (2 * np.pi) - np.pi)
     wide = (span >= np.pi)[:, None]
-    return wide | (gap <= spread + widen + span[:, None] / 2 + 1e-9) | (near <= radius * 1.001) | (np.hypot(cx, cz) < 1e-9)
+    return (wide | (gap <= spread + widen + span[:, None] / 2 + 1e-9) | (near <= radius * 1.001)
+            | (np.hypot(cx, cz) < 1e-9))
 
 
 def served_cells(nodes: np.ndarray, mid: np.ndarray, half: np.ndarray, segs: np.ndarray, radius: float,

@@ -307,7 +307,8 @@ class NavGrid:
         h = self.cell_m
         c0, c1 = sorted((math.floor((sx - self.origin[0]) / h), math.floor((ex - self.origin[0]) / h)))
         r0, r1 = sorted((math.floor((sz - self.origin[1]) / h), math.floor((ez - self.origin[1]) / h)))
-        if self._inside(r0, c0) and self._inside(r1, c1) and (self._cell_class[r0 : r1 + 1, c0 : c1 + 1] == CLEAR).all():
+        if (self._inside(r0, c0) and self._inside(r1, c1)
+                and (self._cell_class[r0 : r1 + 1, c0 : c1 + 1] == CLEAR).all()):
             return math.inf
         x0, z0, x1, z1 = min(sx, ex), min(sz, ez), max(sx, ex), max(sz, ez)
         near = self._segments_near(x0, z0, x1, z1)

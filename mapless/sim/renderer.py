@@ -16,8 +16,8 @@ The two pixel jitters of the Redwood model only matter through ``int(j + 0.25 m 
 ``floor(0.25 m r + 0.5)`` clamped to the image, so they are drawn directly from that offset's exact discrete
 distribution, P(offset <= k) = Phi((k + 0.5) / (0.25 m)), by comparing a 16-bit uniform with its CDF (offsets
 beyond +-4 px, probability Phi(-18 / m), are not represented). On llvmpipe the hashing and transcendental
-functions cost as much as rasterizing the scene, hence these economies. ``mapless.sim.sensor_noise`` holds the same models in numpy, the reference
-   these shaders are tested against.
+functions cost as much as rasterizing the scene, hence these economies. ``mapless.sim.sensor_noise`` holds the
+   same models in numpy, the reference these shaders are tested against.
 
 Images come back with row 0 at the top: RGB (H, W, 3) uint8, depth (H, W) float32 (metres for ``render_clean``,
 the processed observation for ``render``).

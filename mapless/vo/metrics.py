@@ -38,10 +38,11 @@ def evaluate_vo(model: nn.Module, data: Any, tta: bool = False, *, batch_size: i
     'rotation_crad': mean over pairs of 100 |dyaw err|, 'second_moment': E[e e^T] of the (dx, dz, dyaw) error,
     3x3 row-major (m^2, m rad, rad^2: the covariance a prior centred on the estimate carries,
     ``mapless.vo.error_model``), 'count': pairs}}``; 'total' pools all pairs; a group without pairs reads NaN.
-    ``tta`` predicts with the paper's test-time ensembling (Flip + Swap, ``tta_predict``); the loss is then that of the ensembled prediction. The model runs in eval mode (restored
-    afterwards) on its parameters' device. Under torch.distributed each rank evaluates ``range(rank, n, world)``
-    of map-style data (an iterable shards itself) and the sums are all-reduced, so every rank gets the full-set
-    metrics (``distributed=False``: this process alone evaluates every pair). ``progress`` shows a bar of the pairs
+    ``tta`` predicts with the paper's test-time ensembling (Flip + Swap, ``tta_predict``); the loss is then that
+    of the ensembled prediction. The model runs in eval mode (restored afterwards) on its parameters' device.
+    Under torch.distributed each rank evaluates ``range(rank, n, world)`` of map-style data (an iterable shards
+    itself) and the sums are all-reduced, so every rank gets the full-set metrics (``distributed=False``: this
+    process alone evaluates every pair). ``progress`` shows a bar of the pairs
     evaluated on stderr (rank 0 only). ``per_pair`` adds ``'pairs': {'action', 'translation_cm', 'rotation_crad'}``,
     one list entry per pair in the data's order (the errors the means above average; for paired comparisons of two
     models on the same pairs); not under torch.distributed.
