@@ -27,6 +27,11 @@ and each recipe's SPL paired on the same episodes against plain PPO at equal ste
 
     nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes > outputs/recipes.log 2>&1 &
     .venv/bin/python experiments/policy_recipes.py --out outputs/recipes --summary --plot outputs/recipes/curves.png
+
+The winner's long run (issue 29 item 5) is the same loop on one recipe with its own ``--out``, a longer
+``--steps``, its own rate (``--lr``, ``--linear-lr-decay``) and ``--keep-best PATH``: snapshots are exported as
+float16 and the one with the best val SPL above the start's is kept at PATH (what gets shipped is what was
+measured on val; ``test`` is evaluated once, for the shipped one, outside this script).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mapless.atomic import atomic_write_bytes, atomic_write_text
 from mapless.task.metrics import mean_ci95, paired_difference, wilson_ci95
 
 RECIPES = {
@@ -52,7 +58,13 @@ RECIPES = {
     "teacher_oracle": ["--teacher", "oracle", "--teacher-coef", "0.05"],
     "teacher_set": ["--teacher", "planner", "--teacher-coef", "0.5", "--teacher-margin", "0.05"],
 }
-COMMON = ["--stage", "ppo", "--lr", "1e-4", "--terminal-reward", "spl", "--checkpoint-every", "10"]
+def common(args: argparse.Namespace) -> list[str]:
+    """The PPO options every recipe shares: the shipped policy's last stage (lr 1e-4 constant, SPL terminal reward)
+    unless ``--lr`` / ``--linear-lr-decay`` say otherwise (the winner's long run)."""
+    decay = ["--linear-lr-decay"] if args.linear_lr_decay else []
+    return ["--stage", "ppo", "--lr", str(args.lr), *decay, "--terminal-reward", "spl", "--checkpoint-every", "10"]
+
+
 STEPS_PER_UPDATE = 6 * 64
 """The cpu preset's env steps per update (6 envs x 64 steps)."""
 
@@ -125,17 +137,46 @@ def train_grid(args: argparse.Namespace) -> int:
                     extra = list(RECIPES[recipe])
                     if "--teacher" in extra:  # kickstarting: the teacher's weight anneals to 0 by 2/3 of the run
                         extra += ["--teacher-anneal-steps", str(args.steps * 2 // 3)]
-                    code = run(mapless("policy", "train", *COMMON, *extra, "--out", str(run_dir),
+                    code = run(mapless("policy", "train", *common(args), *extra, "--out", str(run_dir),
                                        "--init", args.init, "--episodes-file", str(episodes_file), "--steps",
                                        str(args.steps), "--seed", str(seed), "--max-updates", str(mark)))
                     if code != 0 or stopping:
                         return code
-                    if run(mapless("policy", "export", str(run_dir / "last.pt"), str(snap))) != 0:
+                    fp16 = ["--fp16"] if args.keep_best else []  # what is kept is what was measured
+                    if run(mapless("policy", "export", str(run_dir / "last.pt"), str(snap), *fp16)) != 0:
                         return 1
                 if stopping:
                     return 0
                 evaluate(snap, args.val_episodes)
+                if args.keep_best:
+                    keep_best(out, set(marks), Path(args.keep_best))
     return 0
+
+
+def keep_best(out: Path, marks: set[int], path: Path) -> dict | None:
+    """Copy the snapshot with the highest val SPL under ``out`` (ties: the earliest) to ``path``, atomically, with
+    ``<path>.json`` naming it and its val point, when it beats the start's val SPL and is not there already;
+    returns that record (None while no snapshot beats the start). The selection is on val only."""
+    start = out / "start.val.json"
+    best_spl = _point(start)["spl"] if start.exists() else -1.0
+    best = None
+    for name, by_update in snapshots(out, marks).items():
+        for update, val in sorted(by_update.items()):
+            point = _point(val)
+            if point["spl"] > best_spl:
+                best_spl, best = point["spl"], {"snapshot": str(val.with_suffix("").with_suffix(".pt")),
+                                                "run": name, "env_steps": update * STEPS_PER_UPDATE,
+                                                "val": point}
+    if best is None:
+        return None
+    record = path.parent / (path.name + ".json")
+    if record.exists() and json.loads(record.read_text()) == json.loads(json.dumps(best)):
+        return best
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, Path(best["snapshot"]).read_bytes())
+    atomic_write_text(record, json.dumps(best, indent=1) + "\n")
+    print(f"policy_recipes: kept {best['snapshot']} (val SPL {best_spl:.3f}) as {path}", flush=True)
+    return best
 
 
 def _point(path: Path) -> dict:
@@ -258,6 +299,11 @@ def main() -> int:
     parser.add_argument("--val-episodes", type=int, default=200)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--recipes", nargs="+", default=["ppo", "aux", "teacher", "both"], choices=list(RECIPES))
+    parser.add_argument("--lr", type=float, default=1e-4, help="PPO learning rate (default: the grid's 1e-4)")
+    parser.add_argument("--linear-lr-decay", action="store_true", help="decay the rate linearly to 0 over --steps")
+    parser.add_argument("--keep-best", default=None, metavar="PATH",
+                        help="export snapshots as float16 and keep the one with the best val SPL (above the start's) "
+                             "at PATH, with PATH.json naming it (the winner's long run)")
     parser.add_argument("--summary", action="store_true", help="print the curves as JSON instead of training")
     parser.add_argument("--plot", default=None, help="with --summary: write the curves PNG here")
     args = parser.parse_args()

@@ -3,6 +3,7 @@ val episodes, per seed and averaged over seeds, against plain PPO and against th
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import json
 import math
@@ -68,3 +69,30 @@ def test_comparisons_pair_each_recipe_with_ppo_at_equal_steps_and_with_the_start
     assert got["teacher - ppo"][steps]["mean_over_seeds"]["mean"] == pytest.approx(0.2)
     assert got["teacher - start"][steps]["seeds"] == [0, 1]
     assert got["teacher - start"][steps]["mean_over_seeds"]["mean"] == pytest.approx((0.2 - 0.5) / 2)
+
+
+def test_keep_best_keeps_the_best_val_snapshot_above_the_start_atomically(tmp_path):
+    recipes = _recipes()
+    _val(tmp_path / "start.val.json", {"a": 0.5, "b": 0.5})
+    _val(tmp_path / "both-s0" / "snap-u00130.val.json", {"a": 0.4, "b": 0.5})  # below the start
+    (tmp_path / "both-s0" / "snap-u00130.pt").write_bytes(b"first")
+    kept = tmp_path / "kept" / "policy.pt"
+    assert recipes.keep_best(tmp_path, {130, 260}, kept) is None and not kept.exists()
+    _val(tmp_path / "both-s0" / "snap-u00260.val.json", {"a": 0.7, "b": 0.6})  # 0.65: the best
+    (tmp_path / "both-s0" / "snap-u00260.pt").write_bytes(b"second")
+    _val(tmp_path / "both-s0" / "snap-u00999.val.json", {"a": 1.0, "b": 1.0})  # another schedule: never kept
+    got = recipes.keep_best(tmp_path, {130, 260}, kept)
+    assert got["env_steps"] == 260 * recipes.STEPS_PER_UPDATE and got["val"]["spl"] == pytest.approx(0.65)
+    assert kept.read_bytes() == b"second"
+    assert json.loads((tmp_path / "kept" / "policy.pt.json").read_text())["run"] == "both-s0"
+    _val(tmp_path / "both-s0" / "snap-u00390.val.json", {"a": 0.6, "b": 0.7})  # a tie: the earlier one stays
+    (tmp_path / "both-s0" / "snap-u00390.pt").write_bytes(b"third")
+    assert recipes.keep_best(tmp_path, {130, 260, 390}, kept)["snapshot"].endswith("snap-u00260.pt")
+    assert kept.read_bytes() == b"second" and not list(kept.parent.glob(".mapless-tmp-*"))
+
+
+def test_common_options_are_the_grids_unless_the_long_run_sets_its_rate():
+    recipes = _recipes()
+    grid = recipes.common(argparse.Namespace(lr=1e-4, linear_lr_decay=False))
+    assert grid[grid.index("--lr") + 1] == "0.0001" and "--linear-lr-decay" not in grid
+    assert "--linear-lr-decay" in recipes.common(argparse.Namespace(lr=5e-5, linear_lr_decay=True))
