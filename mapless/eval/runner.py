@@ -244,7 +244,7 @@ def _evaluate_parallel(spec: AgentSpec, episodes: list[Episode], *, workers: int
                        source: str, seed: int, figures_dir: str | Path | None, max_maps: int,
                        progress: bool) -> EvalResult:
     n = len(episodes)
-    block = max(1, math.ceil(n / (4 * workers)))  # a few blocks per worker: balanced, few house loads each
+    block = max(1, math.ceil(n / (8 * workers)))  # ~8 blocks per worker: short idle tails, few house loads
     jobs = [(range(s, min(n, s + block)), seed, max_maps if figures_dir is not None else 0)
             for s in range(0, n, block)]
     import torch
