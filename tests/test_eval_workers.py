@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import torch
 
 from mapless.agent import AgentSpec
 from mapless.checkpoints import shipped_path
@@ -19,14 +18,6 @@ from mapless.task.episodes import generate_split_episodes
 @pytest.fixture(scope="module")
 def episodes():
     return generate_split_episodes("test", 3, CPU)
-
-
-@pytest.fixture
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # what each of 2 workers gets on 2 cores; float sums differ across thread counts
-    yield
-    torch.set_num_threads(threads)
 
 
 def _sampling_policy() -> AgentSpec:

@@ -52,15 +52,6 @@ def first_test_episodes():
     return generate_split_episodes("test", 2, CPU)
 
 
-@pytest.fixture
-def one_thread():
-    """The values were recorded on one thread (as `mapless eval` runs); the suite's own thread count is restored."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_the_shipped_policy_navigates_the_first_test_episodes_as_measured(first_test_episodes, one_thread):
     spec = AgentSpec("gt-policy", CPU, policy_checkpoint=shipped_path("policy"))
     result = evaluate_agent(spec, first_test_episodes, source="procedural apartment test", progress=False)
