@@ -38,6 +38,9 @@ METRICS = ("success", "spl", "soft_spl", "distance_to_goal", "geodesic_distance"
            "collisions")
 
 
+MAX_MAPS = 12
+"""Top-down maps an evaluation with a figures folder draws: those of its first episodes."""
+
 UNIT_METRICS = ("success", "spl", "soft_spl")
 """Metrics in [0, 1]: their intervals are clipped to it."""
 
@@ -158,7 +161,7 @@ def evaluate(
     count: int | None = None,
     seed: int = 0,
     figures_dir: str | Path | None = None,
-    max_maps: int = 12,
+    max_maps: int = MAX_MAPS,
     progress: bool = True,
 ) -> EvalResult:
     """Evaluate ``agent`` on the first ``count`` episodes of ``env`` (all by default). With ``figures_dir``, the
@@ -292,13 +295,13 @@ def evaluate_agent(
     """Build the env and ``spec``'s agent for ``episodes`` and evaluate it (``evaluate``); the result records the
     episodes' ``source`` (and procedural ``family``) and describes the agent's checkpoints. ``workers`` > 1: the
     episodes run in that many spawned processes, each with its own env and agent (torch threads: this process's,
-    at most the CPU count / ``workers`` each), with the same result. What ``mapless eval`` runs; benchmarks call it
-    directly."""
+    at most the CPU count / ``workers`` each), with the same result; spawned, so a calling script needs Python's
+    usual ``if __name__ == "__main__":`` guard. What ``mapless eval`` runs; benchmarks call it directly."""
     if workers < 1:
         raise MaplessError(f"evaluate_agent: workers must be >= 1, got {workers}")
     if workers > 1 and len(episodes) > 1:
         result = _evaluate_parallel(spec, episodes, workers=min(workers, len(episodes)), scenes_dir=scenes_dir,
-                                    source=source, seed=seed, figures_dir=figures_dir, max_maps=12,
+                                    source=source, seed=seed, figures_dir=figures_dir, max_maps=MAX_MAPS,
                                     progress=progress)
     else:
         env = PointNavEnv(spec.config, episodes, scenes_dir=scenes_dir, sensors=spec.needs_sensors, source=source)
