@@ -5,7 +5,7 @@ the other, and prints one JSON object: each run's wall-clock seconds, the speed-
 95 % intervals, and whether the two results are identical episode for episode (they must be: the run fails
 otherwise). The default agent is the shipped policy with ground-truth localization, sampling its actions
 (``--sample``: each episode's draws seeded by the seed + its index), so the run also measures that variant on val
-against the argmax (issue 29: every choice on val).
+against the argmax (every choice of a shipped variant is made on val).
 
     .venv/bin/python experiments/eval_workers.py --split val --episodes 200 --sample
 """

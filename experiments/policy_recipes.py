@@ -28,7 +28,7 @@ and each recipe's SPL paired on the same episodes against plain PPO at equal ste
     nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes > outputs/recipes.log 2>&1 &
     .venv/bin/python experiments/policy_recipes.py --out outputs/recipes --summary --plot outputs/recipes/curves.png
 
-The winner's long run (issue 29 item 5) is the same loop on one recipe with its own ``--out``, a longer
+The winning recipe's long run is the same loop on one recipe with its own ``--out``, a longer
 ``--steps``, its own rate (``--lr``, ``--linear-lr-decay``) and ``--keep-best PATH``: snapshots are exported as
 float16 and the one with the best val SPL above the start's is kept at PATH (what gets shipped is what was
 measured on val; ``test`` is evaluated once, for the shipped one, outside this script).
