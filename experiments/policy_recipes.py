@@ -15,7 +15,10 @@ for ``--steps`` env steps; the recipes differ only in the added terms:
 * ``teacher_set``: the planner teacher at 0.5 with the same anneal, set-valued (``--teacher-margin 0.05``): it
   accepts every motion within 5 cm of its best primitive, so near-ties are not pushed apart (at the shipped
   policy's own states on 30 val episodes its argmax is the planner's action on 47 % of the steps and inside the
-  5 cm set on 62 %; the set holds 1.47 actions on average; not in the default grid).
+  5 cm set on 62 %; the set holds 1.47 actions on average; not in the default grid);
+* ``teacher_floor``: ``teacher_set`` whose weight anneals to 0.1 and stays there instead of 0 (not in the default
+  grid: the follow-up once all three 0-ending teacher recipes peaked on val at the anneal's end, 200k steps, SPL
+  0.674-0.675, and fell back towards plain PPO after it).
 
 Every ``--snapshot-steps`` env steps a run stops (checkpointed: the resume continues bit for bit), its weights are
 exported and evaluated with ground-truth localization on ``--val-episodes`` ``val`` episodes (``mapless eval
@@ -57,7 +60,11 @@ RECIPES = {
     "teacher_light": ["--teacher", "planner", "--teacher-coef", "0.05"],
     "teacher_oracle": ["--teacher", "oracle", "--teacher-coef", "0.05"],
     "teacher_set": ["--teacher", "planner", "--teacher-coef", "0.5", "--teacher-margin", "0.05"],
+    "teacher_floor": ["--teacher", "planner", "--teacher-coef", "0.5", "--teacher-coef-end", "0.1",
+                      "--teacher-margin", "0.05"],
 }
+
+
 def common(args: argparse.Namespace) -> list[str]:
     """The PPO options every recipe shares: the shipped policy's last stage (lr 1e-4 constant, SPL terminal reward)
     unless ``--lr`` / ``--linear-lr-decay`` say otherwise (the winner's long run)."""

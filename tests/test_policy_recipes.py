@@ -96,3 +96,21 @@ def test_common_options_are_the_grids_unless_the_long_run_sets_its_rate():
     grid = recipes.common(argparse.Namespace(lr=1e-4, linear_lr_decay=False))
     assert grid[grid.index("--lr") + 1] == "0.0001" and "--linear-lr-decay" not in grid
     assert "--linear-lr-decay" in recipes.common(argparse.Namespace(lr=5e-5, linear_lr_decay=True))
+
+
+def test_every_recipe_is_a_valid_policy_train_command_and_the_floor_teacher_keeps_its_weight():
+    from mapless.cli import apply_overrides, build_parser
+    from mapless.config import CPU
+    from mapless.policy.train import teacher_weight
+
+    recipes = _recipes()
+    grid = recipes.common(argparse.Namespace(lr=1e-4, linear_lr_decay=False))
+    for name, extra in recipes.RECIPES.items():
+        args = build_parser().parse_args(["policy", "train", *grid, *extra, "--teacher-anneal-steps", "200000",
+                                          "--out", "x"])
+        tc = apply_overrides(CPU, args).policy_train
+        if name == "teacher_floor":  # 0.5 at the start, 0.3 half-way through the anneal, 0.1 from its end on
+            assert [teacher_weight(tc, s) for s in (0, 100_000, 200_000, 300_000)] == pytest.approx([0.5, 0.3, 0.1,
+                                                                                                  0.1])
+        elif "--teacher" in extra:
+            assert teacher_weight(tc, 300_000) == 0.0
