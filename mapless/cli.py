@@ -794,7 +794,8 @@ COMMANDS = [
                    type=aux_task_list),
         config_arg("--aux-coef", "policy_train.aux_coef", "weight of each auxiliary loss (default 0.1)",
                    type=non_negative_float),
-        config_arg("--blind", "policy_train.blind", "zero the depth input (the blind baseline)",
+        config_arg("--blind", "policy.blind", "zero the visual input, in training and in every evaluation of the "
+                   "checkpoint (the blind baseline)",
                    action="store_const", const=True),
     ], cmd_policy_train),
     Command(("policy", "curves"), "learning curves (Success, SPL, collisions vs env steps) from training logs", [

@@ -463,6 +463,10 @@ class PolicyModelConfig:
     """LSTM hidden size (habitat: 512)."""
     rnn_layers: int = 2
     """LSTM layers (habitat: 2)."""
+    blind: bool = False
+    """Zero the visual input (the 'blind' row: what the policy does from the goal and its previous actions alone),
+    in training and wherever the checkpoint is evaluated; the network keeps its shape, so a blind and a sighted run
+    differ in nothing else."""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("resnet50", "resnet18", "tiny"):
@@ -599,9 +603,6 @@ class PolicyTrainConfig:
     """Hidden width of the auxiliary heads' MLPs."""
     cpc_steps: int = 4
     """Actions CPC|A predicts ahead."""
-    blind: bool = False
-    """Zero the depth input (the 'blind' row: what the policy does from the goal and its previous actions alone);
-    the network keeps its shape, so a blind and a sighted run differ in nothing else."""
     seed: int = 0
     """Base seed: model init, environment seeds (+ rank) and action sampling."""
 
@@ -794,14 +795,31 @@ REMOVED_FIELDS: dict[tuple[str, str], tuple[Any, str]] = {
 it to mean the same today (``_ANY``: its value lives elsewhere now) and why: ``upgrade_config_dict`` drops them, so
 those checkpoints load and resume as they are, and refuses one that used the removed feature."""
 
+MOVED_FIELDS: dict[tuple[str, str], tuple[str, str]] = {
+    ("policy_train", "blind"): ("policy", "blind"),
+}
+"""Config fields moved to another section since checkpoints were written with them ({old: new}):
+``upgrade_config_dict`` moves their value. ``blind`` was a training option, so an evaluation of a blind checkpoint
+saw the depth it was trained without; it is now the network's."""
+
 RENAMED_VALUES = {("policy", "encoder"): {"small": "tiny"}}
 """Config values renamed since mapless 0.1 (the policy's ResNet-tiny was called 'small'): ``upgrade_config_dict``
 maps them, so checkpoints written before load and resume as they are."""
 
 
 def upgrade_config_dict(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` (a ``Config.to_dict()`` read from a file) with ``RENAMED_VALUES`` mapped to today's and
-    ``REMOVED_FIELDS`` dropped, in place."""
+    """``data`` (a ``Config.to_dict()`` read from a file) with ``RENAMED_VALUES`` mapped to today's,
+    ``MOVED_FIELDS`` moved and ``REMOVED_FIELDS`` dropped, in place."""
+    for (section, name), (to_section, to_name) in MOVED_FIELDS.items():
+        part = data.get(section)
+        if isinstance(part, dict) and name in part:
+            value = part.pop(name)
+            target = data.setdefault(to_section, {})
+            if isinstance(target, dict):
+                if to_name in target and target[to_name] != value:
+                    raise ValueError(f"{section}.{name}={value!r} and {to_section}.{to_name}={target[to_name]!r}: "
+                                     f"the one setting is recorded twice, differently")
+                target[to_name] = value
     for (section, name), (required, why) in REMOVED_FIELDS.items():
         part = data.get(section)
         if isinstance(part, dict) and name in part:

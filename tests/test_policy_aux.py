@@ -275,15 +275,55 @@ def test_a_teacher_on_a_scene_without_geodesics_fails_naming_it_before_any_env(t
         policy_train.train_policy(config, "ppo", episodes, tmp_path / "run", progress=False, scene_cache=False)
 
 
-def test_blind_training_zeroes_the_visual_input():
-    from mapless.policy.train import Collector
+def _blind_config(blind: bool):
+    return replace(TINY, policy=replace(TINY.policy, blind=blind))
 
-    config = replace(TINY, policy_train=replace(TINY.policy_train, blind=True))
-    collector = Collector.__new__(Collector)
-    collector.config = config
-    h, w = TINY.camera.height, TINY.camera.width
-    obs = {"depth": np.random.default_rng(0).random((2, h, w, 1), dtype=np.float32),
-           "rgb": np.zeros((2, h, w, 3), np.uint8)}
-    assert not collector._visual(obs).any()
-    collector.config = TINY
-    assert collector._visual(obs).any()
+
+def test_a_blind_network_ignores_its_visual_input_and_a_sighted_one_does_not():
+    torch.manual_seed(0)
+    model = build_policy(_blind_config(True)).eval()
+    h, w = model.input_hw
+    visuals = torch.rand(2, 1, 3, 1, h, w)  # two different (T=1, N=3) depth batches
+    goal, prev, masks = torch.rand(1, 3, 2), torch.zeros(1, 3, dtype=torch.long), torch.ones(1, 3)
+    state = model.initial_state(3)
+    blind = [model(v, goal, prev, masks, state)[0] for v in visuals]
+    assert torch.equal(blind[0], blind[1])
+    sighted = build_policy(_blind_config(False)).eval()
+    sighted.load_state_dict(model.state_dict())  # the same weights: blindness is no parameter
+    assert not torch.allclose(*(sighted(v, goal, prev, masks, state)[0] for v in visuals))
+
+
+def test_a_blind_checkpoint_is_blind_wherever_it_is_loaded_even_one_written_with_the_training_flag(tmp_path):
+    from mapless.config import upgrade_config_dict
+    from mapless.policy.model import load_policy_checkpoint
+
+    config = _blind_config(False)
+    old = config.to_dict()
+    del old["policy"]["blind"]
+    old["policy_train"]["blind"] = True  # where the flag lived when the blind row's first snapshots were written
+    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": build_policy(config).state_dict(), "optimizer": {},
+             "config": old, "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
+    torch.save(state, tmp_path / "old_blind.pt")
+    model, loaded = load_policy_checkpoint(tmp_path / "old_blind.pt")
+    assert model.config.blind and loaded.policy.blind
+    with pytest.raises(ValueError, match="policy_train.blind=True and policy.blind=False"):
+        upgrade_config_dict({"policy_train": {"blind": True}, "policy": {"blind": False}})
+
+
+def test_blind_training_starts_from_a_sighted_policy_and_resumes_only_blind(tmp_path):
+    from mapless.cli import apply_overrides, build_parser
+    from mapless.policy.model import PolicyCheckpointError
+
+    sighted = _blind_config(False)
+    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": build_policy(sighted).state_dict(), "optimizer": {},
+             "config": sighted.to_dict(), "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
+    torch.save(state, tmp_path / "sighted.pt")
+    args = build_parser().parse_args(["policy", "train", "--preset", "tiny", "--stage", "ppo", "--out", "x", "--blind"])
+    blind = apply_overrides(TINY, args)
+    assert blind.policy.blind and blind == _blind_config(True)
+    _, init_state = policy_train.check_policy_run(blind, "ppo", tmp_path / "run", init=tmp_path / "sighted.pt")
+    assert init_state is not None
+    (tmp_path / "run").mkdir()
+    torch.save(state, tmp_path / "run" / "last.pt")  # a sighted run's checkpoint does not resume as a blind one
+    with pytest.raises(PolicyCheckpointError, match="policy.blind: False in the checkpoint, True now"):
+        policy_train.check_policy_run(blind, "ppo", tmp_path / "run")

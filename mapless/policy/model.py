@@ -140,7 +140,10 @@ class PolicyNet(nn.Module):
     def features(self, visual: torch.Tensor, goal: torch.Tensor, prev_action: torch.Tensor,
                  masks: torch.Tensor) -> torch.Tensor:
         """Per-step LSTM inputs (B, rnn_in) of flat batches: visual (B, C, h, w), goal (B, 2), prev_action (B,)
-        long in -1..3 (-1 = none), masks (B,) float (0 at an episode start)."""
+        long in -1..3 (-1 = none), masks (B,) float (0 at an episode start). A ``blind`` network sees zeros
+        instead of ``visual``."""
+        if self.config.blind:
+            visual = torch.zeros_like(visual)
         visual = visual.contiguous(memory_format=torch.channels_last)
         v = self.visual_fc(torch.flatten(self.compression(self.encoder(visual)), 1))
         g = self.goal_fc(encode_goal(goal))

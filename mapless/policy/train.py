@@ -166,8 +166,7 @@ class Collector:
 
     def _visual(self, obs: dict[str, np.ndarray]) -> torch.Tensor:
         rgb = torch.from_numpy(obs["rgb"]) if self.config.policy.modalities == "rgbd" else None
-        visual = preprocess(torch.from_numpy(obs["depth"]), self.config.policy, rgb)
-        return torch.zeros_like(visual) if self.config.policy_train.blind else visual
+        return preprocess(torch.from_numpy(obs["depth"]), self.config.policy, rgb)
 
     def _goal(self) -> torch.Tensor:
         return torch.from_numpy(self.goals.polar())
@@ -507,13 +506,14 @@ class _PolicyRun:
 def check_policy_run(config: Config, stage: str, out_dir: str | Path, *, resume: bool = True,
                      init: str | Path | None = None) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     """The checks ``train_policy`` runs first, alone: ``out_dir/last.pt`` (when resuming) must be a policy checkpoint
-    of this stage and config (apart from ``RESUMABLE_FIELDS``), ``init`` one of the same network, else
+    of this stage and config (apart from ``RESUMABLE_FIELDS``), ``init`` one of the same network (blindness aside:
+    a blind run may start from a sighted policy's weights), else
     PolicyCheckpointError naming the file and the differing fields. Returns (resumed state, init state), either
     None. The CLI calls it before it spends minutes generating training episodes."""
     ignore = [f"policy_train.{name}" for name in RESUMABLE_FIELDS] + ["vo", "vo_train", "vo_data", "odometry"]
     return resume_or_start(Path(out_dir) / "last.pt", read_policy_checkpoint, config.to_dict(), ignore,
                            resume=resume, init=init, init_section="policy", init_what="policy network",
-                           error=PolicyCheckpointError, identity={"stage": stage})
+                           error=PolicyCheckpointError, identity={"stage": stage}, init_ignore=["blind"])
 
 
 def _start_policy_run(config: Config, stage: str, out_dir: Path, info: DistInfo, *, resume: bool,
@@ -569,7 +569,7 @@ def _provenance_stages(config: Config, stage: str, info: DistInfo, state: dict[s
                "teacher": tc.teacher, "teacher_coef": tc.teacher_coef, "teacher_anneal_steps": tc.teacher_anneal_steps,
                "teacher_margin_m": tc.teacher_margin_m, "aux_tasks": list(tc.aux_tasks), "aux_coef": tc.aux_coef,
                "goal_noise_fraction": tc.goal_noise_fraction,
-               "blind": tc.blind, "num_envs": tc.num_envs, "world_size": info.world_size}
+               "blind": config.policy.blind, "num_envs": tc.num_envs, "world_size": info.world_size}
     data = {"split": "train", "episodes": len(episodes), "scenes": len({e.scene_id for e in episodes}),
             "episodes_sha256": digest}
     current = provenance_stage(f"policy {stage}", preset=config.name, seed=tc.seed, data=data,
