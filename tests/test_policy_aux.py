@@ -279,6 +279,14 @@ def _blind_config(blind: bool):
     return replace(TINY, policy=replace(TINY.policy, blind=blind))
 
 
+def _save_ppo_checkpoint(path, config_dict: dict) -> dict:
+    """A fresh tiny policy's PPO checkpoint at update 0, its config given as a dict (as a file holds it)."""
+    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": build_policy(TINY).state_dict(), "optimizer": {},
+             "config": config_dict, "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
+    torch.save(state, path)
+    return state
+
+
 def test_a_blind_network_ignores_its_visual_input_and_a_sighted_one_does_not():
     torch.manual_seed(0)
     model = build_policy(_blind_config(True)).eval()
@@ -301,9 +309,7 @@ def test_a_blind_checkpoint_is_blind_wherever_it_is_loaded_even_one_written_with
     old = config.to_dict()
     del old["policy"]["blind"]
     old["policy_train"]["blind"] = True  # where the flag lived when the blind row's first snapshots were written
-    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": build_policy(config).state_dict(), "optimizer": {},
-             "config": old, "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
-    torch.save(state, tmp_path / "old_blind.pt")
+    _save_ppo_checkpoint(tmp_path / "old_blind.pt", old)
     model, loaded = load_policy_checkpoint(tmp_path / "old_blind.pt")
     assert model.config.blind and loaded.policy.blind
     with pytest.raises(ValueError, match="policy_train.blind=True and policy.blind=False"):
@@ -315,9 +321,7 @@ def test_blind_training_starts_from_a_sighted_policy_and_resumes_only_blind(tmp_
     from mapless.policy.model import PolicyCheckpointError
 
     sighted = _blind_config(False)
-    state = {"format": policy_train.CHECKPOINT_FORMAT, "model": build_policy(sighted).state_dict(), "optimizer": {},
-             "config": sighted.to_dict(), "stage": "ppo", "update": 0, "env_steps": 0, "rng": [], "world_size": 1}
-    torch.save(state, tmp_path / "sighted.pt")
+    state = _save_ppo_checkpoint(tmp_path / "sighted.pt", sighted.to_dict())
     args = build_parser().parse_args(["policy", "train", "--preset", "tiny", "--stage", "ppo", "--out", "x", "--blind"])
     blind = apply_overrides(TINY, args)
     assert blind.policy.blind and blind == _blind_config(True)
