@@ -117,6 +117,19 @@ def evaluate(checkpoint: Path, episodes: int) -> Path | None:
     return out if code == 0 else None
 
 
+def blind_copy(checkpoint: Path, out: Path) -> Path:
+    """``checkpoint``'s weights with ``policy.blind`` set (written once, atomically): the start policy evaluated
+    blind, before any blind training."""
+    if not out.exists():
+        from mapless.checkpoint import save_weights_only
+        from mapless.policy.model import read_policy_checkpoint
+
+        state = dict(read_policy_checkpoint(checkpoint))
+        state["config"] = {**state["config"], "policy": {**state["config"]["policy"], "blind": True}}
+        save_weights_only(out, state)
+    return out
+
+
 def snapshot_marks(args: argparse.Namespace) -> list[int]:
     """The updates at which a run is snapshotted and evaluated: every ``--snapshot-steps``, and the budget's end."""
     total_updates = math.ceil(args.steps / STEPS_PER_UPDATE)
@@ -135,6 +148,8 @@ def train_grid(args: argparse.Namespace) -> int:
     marks = snapshot_marks(args)
     for seed in args.seeds:
         for recipe in args.recipes:
+            if recipe == "blind" and not stopping:  # the blind curve's step 0: the start with its depth zeroed
+                evaluate(blind_copy(evaluate_start, out / "start-blind.pt"), args.val_episodes)
             run_dir = out / f"{recipe}-s{seed}"
             for mark in marks:
                 if stopping:
@@ -256,6 +271,8 @@ def summary(args: argparse.Namespace) -> dict:
     out = Path(args.out)
     marks = set(snapshot_marks(args))
     result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
+                    "start_blind": (_point(out / "start-blind.val.json")
+                                    if (out / "start-blind.val.json").exists() else None),
                     "runs": {name: [{"update": u, "env_steps": u * STEPS_PER_UPDATE, **_point(val)}
                                     for u, val in sorted(by_update.items())]
                              for name, by_update in snapshots(out, marks).items()}}
@@ -264,34 +281,62 @@ def summary(args: argparse.Namespace) -> dict:
 
 
 def plot(result: dict, path: str) -> None:
+    """Three panels: the sighted recipes' val SPL per seed; each recipe's SPL paired against plain PPO at equal
+    steps (mean over the seeds, 95 % band), with PPO's own against the start; the blind row, evaluated blind."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black",
-               "teacher_light": "tab:red", "teacher_oracle": "tab:purple",
-               "teacher_set": "tab:brown"}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+               "teacher_light": "tab:red", "teacher_oracle": "tab:purple", "teacher_set": "tab:brown",
+               "teacher_floor": "tab:pink"}
+    start, start_blind = result["start"], result.get("start_blind")
+    fig, (curves, paired, blind) = plt.subplots(1, 3, figsize=(16, 4.6), gridspec_kw={"width_ratios": [4, 4, 3]})
     for name, points in result["runs"].items():
         recipe, seed = name.rsplit("-s", 1)
-        start = [result["start"]] if result["start"] else []
-        xs = [0] * len(start) + [p["env_steps"] for p in points]
-        for ax, key in zip(axes, ("spl", "success")):
-            ys = [p[key] for p in start + points]
-            low = [p[f"{key}_ci"][0] for p in start + points]
-            high = [p[f"{key}_ci"][1] for p in start + points]
-            colour = colours.get(recipe, "black")
-            ax.plot(xs, ys, color=colour, linestyle="-" if seed == "0" else "--", marker="o", markersize=3,
-                    label=f"{recipe} (seed {seed})")
-            ax.fill_between(xs, low, high, color=colour, alpha=0.12, linewidth=0)
-    for ax, key in zip(axes, ("val SPL", "val Success")):
+        first = start_blind if recipe == "blind" else start
+        head = [first] if first else []
+        xs = [0] * len(head) + [p["env_steps"] for p in points]
+        style = {"color": colours.get(recipe, "black"), "linestyle": "-" if seed == "0" else "--", "marker": "o",
+                 "markersize": 3, "label": f"{recipe} (seed {seed})"}
+        if recipe == "blind":
+            for key, marker in (("spl", "o"), ("success", "s")):
+                blind.plot(xs, [p[key] for p in head + points], **{**style, "marker": marker,
+                                                                    "label": f"{key} (seed {seed})"})
+        else:
+            curves.plot(xs, [p["spl"] for p in head + points], **style)
+    if start:
+        curves.errorbar([0], [start["spl"]], yerr=[[start["spl"] - start["spl_ci"][0]],
+                                                    [start["spl_ci"][1] - start["spl"]]],
+                        color="black", capsize=4, zorder=5, label="start (95 % interval)")
+        blind.axhline(start["spl"], color="tab:gray", linewidth=0.8, linestyle=":", label="start SPL, sighted")
+    paired.axhline(0.0, color="black", linewidth=0.8)
+    for key, by_steps in sorted(result["paired_spl"].items()):
+        recipe, against = key.split(" - ")
+        if recipe == "blind" or (against == "start") != (recipe == "ppo"):
+            continue  # each recipe against PPO; PPO against the start
+        steps = sorted(by_steps, key=int)
+        mean = [by_steps[k]["mean_over_seeds"] for k in steps]
+        xs = [0] + [int(k) for k in steps]
+        colour = colours.get(recipe, "black")
+        seeds = by_steps[steps[-1]]["seeds"]
+        paired.plot(xs, [0.0] + [m["mean"] for m in mean], color=colour, marker="o", markersize=3,
+                    linestyle=":" if recipe == "ppo" else "-",
+                    label=f"{key} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})")
+        paired.fill_between(xs, [0.0] + [m["ci95_low"] for m in mean], [0.0] + [m["ci95_high"] for m in mean],
+                            color=colour, alpha=0.12, linewidth=0)
+    blind.set_xlim(curves.get_xlim())
+    n = start["episodes"] if start else "?"
+    for ax, title, ylabel in ((curves, "sighted recipes", "val SPL"),
+                              (paired, "paired on the same episodes", "val SPL difference"),
+                              (blind, "blind (depth zeroed), evaluated blind", "val SPL / Success")):
+        ax.set_title(title, fontsize=10)
         ax.set_xlabel("PPO env steps from the shipped policy")
-        ax.set_ylabel(key)
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    n = result["start"]["episodes"] if result["start"] else "?"
-    fig.suptitle(f"PPO recipes on {n} val episodes, ground-truth localization (bands: 95 % intervals)")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"PPO recipes on {n} val episodes, ground-truth localization")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 

@@ -10,7 +10,11 @@ egomotion its odometry (``mapless.odometry``) estimates from the observations be
 * ``geometric``: calibrated depth ICP started from the action's mean motion (no training);
 * ``fused``: depth ICP started from and regularised by the learned VO (beyond the paper: a calibrated camera).
 
-The policy sees only this tracked goal, never the pose. ``estimated_trajectory_xz`` accumulates the agent's own
+The policy sees only this tracked goal, never the pose. Its action is the argmax (or a sample); with
+``decode.unstick_after`` K > 0 (``mapless eval --unstick-after K``), K forwards in a row that the odometry says were
+blocked start a recovery: one way round (the policy's likelier turn then), a turn after every blocked forward and a
+forward after every turn, whatever the policy asks except STOP, until a forward moves (``unstuck_steps`` counts
+the steps it changed). ``estimated_trajectory_xz`` accumulates the agent's own
 estimate of its path in its start frame (x right, z back), for the top-down maps; ``odometry_status`` counts how
 each step's estimate was made (e.g. 'icp', 'prior:gate').
 
@@ -20,6 +24,7 @@ each step's estimate was made (e.g. 'icp', 'prior:gate').
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
@@ -28,6 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapless.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mapless.config import Config
 from mapless.errors import MaplessError
 from mapless.names import AGENT_KINDS
@@ -46,7 +52,8 @@ from mapless.vo.model import read_vo_checkpoint, vo_from_state
 
 
 class PolicyAgent:
-    """Policy + goal tracking; ``deterministic`` picks the argmax action, else samples with ``seed``."""
+    """Policy + goal tracking; ``deterministic`` picks the argmax action, else samples with ``seed``; the way out
+    of a dead end is ``config.decode``'s (module docstring)."""
 
     def __init__(self, model: PolicyNet, config: Config, odometry: Odometry, *,
                  deterministic: bool = True, seed: int = 0) -> None:
@@ -69,6 +76,10 @@ class PolicyAgent:
 
     def reset(self) -> None:
         self.odometry_status: Counter[str] = Counter()
+        self.blocked_forwards = 0  # blocked MOVE_FORWARDs since the last one that moved (decode.unstick_after)
+        self._unstick_turn: int | None = None
+        self._just_blocked = False  # the step that led to these observations was a blocked MOVE_FORWARD
+        self.unstuck_steps = 0  # steps this episode whose action the recovery changed
         self.state = self.model.initial_state(1)
         self.prev_action = -1
         self.goals = GoalTracker(1)
@@ -100,6 +111,14 @@ class PolicyAgent:
             estimate = self.odometry.estimate(self._prev_obs, observations, self.prev_action)
             self.odometry_status[estimate.status] += 1
             motion = estimate.motion
+            self._just_blocked = False
+            if self.prev_action == MOVE_FORWARD:
+                moved = math.hypot(motion[0], motion[2])
+                if moved < self.config.decode.blocked_fraction * self.config.motion.forward_m:
+                    self.blocked_forwards += 1
+                    self._just_blocked = True
+                else:
+                    self.blocked_forwards, self._unstick_turn = 0, None
             self.goals.move(0, motion)
             self._pose_estimate = compose(self._pose_estimate, motion)
             self.estimated_trajectory_xz.append(self._pose_estimate[[0, 2]].copy())
@@ -107,10 +126,18 @@ class PolicyAgent:
         rgb = torch.from_numpy(observations["rgb"])[None] if cfg.modalities == "rgbd" else None
         visual = preprocess(torch.from_numpy(observations["depth"])[None], cfg, rgb)
         goal = torch.from_numpy(self.goals.polar())
-        action, _, _, _, self.state = self.model.act(
+        action, _, _, logits, self.state = self.model.act(
             visual, goal, torch.tensor([self.prev_action]), torch.tensor([0.0 if first else 1.0]), self.state,
             deterministic=self.deterministic, generator=self.generator)
         self.prev_action = int(action[0])
+        after = self.config.decode.unstick_after
+        if after and self.prev_action != STOP and self.blocked_forwards >= after:
+            # stuck: turn one way and try a forward, alternately, whatever the policy turns, until a forward moves
+            if self._unstick_turn is None:  # the policy's likelier turn at the start of the recovery
+                self._unstick_turn = TURN_LEFT if logits[0, TURN_LEFT] >= logits[0, TURN_RIGHT] else TURN_RIGHT
+            chosen = self._unstick_turn if self._just_blocked else MOVE_FORWARD
+            self.unstuck_steps += chosen != self.prev_action
+            self.prev_action = chosen
         self._prev_obs = observations
         return self.prev_action
 

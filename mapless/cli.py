@@ -730,6 +730,9 @@ COMMANDS = [
                  "(default: 1; at most the CPU count); the same result, episode for episode"),
         arg("--sample", action="store_true", help="sample the policy's actions instead of the argmax (each "
             "episode's draws seeded by --seed + its index)"),
+        config_arg("--unstick-after", "decode.unstick_after", "after this many MOVE_FORWARDs the agent's odometry "
+                   "says were blocked, turn instead of an argmax forward until a forward moves (default: the "
+                   "preset's; 0: off)", type=non_negative_int),
         arg("--json", default="-", help="result JSON path (default: '-', stdout)"),
         arg("--figures", default=None, help="folder for top-down maps (default: next to --json)"),
         arg("--seed", type=non_negative_int, default=0, help="episode i runs with seed + i (default: 0)"),

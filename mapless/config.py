@@ -713,6 +713,27 @@ class OdometryConfig:
 
 
 @dataclass(frozen=True)
+class DecodeConfig:
+    """How the navigating agent (``mapless.agent.PolicyAgent``) turns the policy's action distribution into an
+    action: the argmax (or a sample, ``mapless eval --sample``), and a way out of a deterministic dead end."""
+
+    unstick_after: int = 0
+    """After this many MOVE_FORWARDs that the agent's own odometry says were blocked, with no forward that moved
+    in between, an argmax MOVE_FORWARD becomes a turn (the policy's likelier one, kept until a forward moves again).
+    A policy trained with sampled actions rarely meets a dead end (a sample soon turns away), so nothing taught its
+    argmax to leave one: without this, an argmax agent pressed against furniture stays there to the step limit.
+    0: off (the paper's agent)."""
+    blocked_fraction: float = 0.2
+    """A MOVE_FORWARD is blocked when its estimated translation is below this fraction of ``motion.forward_m``
+    (a free forward moves at least 13 cm of its 25: the actuation noise's along-heading error is clipped at
+    -11.7 cm; a collision stops the step anywhere along it)."""
+
+    def __post_init__(self) -> None:
+        if self.unstick_after < 0 or not 0.0 < self.blocked_fraction < 1.0:
+            raise ValueError("decode.unstick_after must be >= 0 and decode.blocked_fraction in (0, 1)")
+
+
+@dataclass(frozen=True)
 class Config:
     """One whole mapless configuration; presets below, variants by ``dataclasses.replace``."""
 
@@ -733,6 +754,7 @@ class Config:
     policy: PolicyModelConfig = field(default_factory=PolicyModelConfig)
     policy_train: PolicyTrainConfig = field(default_factory=PolicyTrainConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable) of every field."""

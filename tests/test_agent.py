@@ -97,3 +97,85 @@ def test_a_policy_of_another_input_size_or_modality_is_fed_its_own_input(env):
         assert agent.act(obs) in (0, 1, 2, 3)
         assert seen == [(1, 1, config.policy.in_channels, *model.input_hw)]
         assert model.input_hw != build_policy(TINY).input_hw or change.get("modalities") == "rgbd"
+
+
+class _ScriptedOdometry:
+    """Egomotion from a script: a MOVE_FORWARD moves ``forwards.pop(0)`` metres, a turn none."""
+
+    def __init__(self, forwards):
+        self.forwards = list(forwards)
+        self.actions = []
+
+    def reset(self, observations):
+        pass
+
+    def estimate(self, before, after, action):
+        from mapless.odometry.interface import OdometryEstimate
+
+        self.actions.append(action)
+        moved = self.forwards.pop(0) if action == 1 else 0.0
+        return OdometryEstimate(np.array([0.0, 0.0, -moved, 0.0]), None, "true")
+
+
+def _scripted_policy(script):
+    """A real policy network whose action scores follow ``script``: one (action, left score, right score) per step
+    (the action scored 3, the rest -5 unless given), repeating its last entry."""
+    import torch
+
+    model = build_policy(TINY)
+    calls = []
+
+    def act(visual, goal, prev_action, masks, state, *, deterministic=False, generator=None):
+        action, left, right = script[min(len(calls), len(script) - 1)]
+        calls.append(int(prev_action[0]))
+        logits = torch.tensor([[-5.0, -5.0, left, right]])
+        logits[0, action] = 3.0
+        return logits.argmax(-1), torch.zeros(1), torch.zeros(1), logits, state
+
+    model.act = act
+    return model
+
+
+def _drive(env, agent, steps):
+    obs, _ = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset()
+    return [agent.act(obs) for _ in range(steps)]
+
+
+@pytest.mark.parametrize("left, right, turn", [(1.0, 0.0, 2), (0.0, 1.0, 3)])
+def test_unstick_turns_once_per_blocked_forward_after_k_and_stops_when_a_forward_moves(env, left, right, turn):
+    """Hand-computed: with unstick_after 2, two blocked forwards are pressed as the policy says, then each blocked
+    forward is followed by one turn (the policy's likelier one) and the next forward is tried again; a forward
+    that moves (13 cm, above 0.2 x 25 cm) ends the recovery, and the count starts again."""
+    config = replace(TINY, decode=replace(TINY.decode, unstick_after=2))
+    moves = [0.0, 0.01, 0.0, 0.04, 0.13, 0.0, 0.0, 0.25]  # blocked x4, moved, blocked x2, moved
+    odometry = _ScriptedOdometry(moves)
+    agent = PolicyAgent(_scripted_policy([(1, left, right)]), config, odometry)
+    actions = _drive(env, agent, 13)
+    F, T = 1, turn
+    #          b  b  ->T  b  ->T  b  ->T  moved  b  b  ->T  moved
+    assert actions == [F, F, T, F, T, F, T, F, F, F, T, F, F]
+    assert agent.unstuck_steps == 4
+    assert agent.blocked_forwards == 0 and not odometry.forwards
+
+
+def test_unstick_off_keeps_the_argmax_forever(env):
+    odometry = _ScriptedOdometry([0.0] * 12)
+    agent = PolicyAgent(_scripted_policy([(1, 1.0, 0.0)]), TINY, odometry)  # decode.unstick_after 0: the paper's
+    assert _drive(env, agent, 12) == [1] * 12
+    assert agent.unstuck_steps == 0 and agent.blocked_forwards == 11
+
+
+def test_unstick_holds_its_turn_against_the_policy_and_respects_stop(env):
+    """Once stuck (unstick_after 1), the recovery turns the way the policy preferred when it began (right) and tries
+    a forward after each turn, whatever the policy asks instead (left, then forward); a STOP is the policy's."""
+    config = replace(TINY, decode=replace(TINY.decode, unstick_after=1))
+    script = [(1, 0.0, 1.0), (1, 0.0, 1.0), (2, 0.0, 1.0), (2, 0.0, 1.0), (1, 1.0, 0.0), (0, 0.0, 0.0)]
+    odometry = _ScriptedOdometry([0.0, 0.0, 0.0])
+    agent = PolicyAgent(_scripted_policy(script), config, odometry)
+    actions = _drive(env, agent, 6)
+    # F; blocked -> R (the policy said F); policy L -> F (a forward is tried); blocked, policy L -> R; policy F -> F
+    # (a turn came last: the forward is tried); blocked, policy STOP -> STOP
+    assert actions == [1, 3, 1, 3, 1, 0]
+    assert odometry.actions == [1, 3, 1, 3, 1]
+    assert agent.unstuck_steps == 3  # the first R, the forward instead of L, the second R

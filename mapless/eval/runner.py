@@ -113,6 +113,9 @@ def run_episode(env: PointNavEnv, agent: Agent, index: int, seed: int, *,
     status = getattr(agent, "odometry_status", None)
     if status:  # how each step's egomotion was estimated ('icp', 'learned', 'prior:gate', ...)
         metrics["odometry_status"] = dict(sorted(status.items()))
+    unstuck = getattr(agent, "unstuck_steps", None)
+    if unstuck is not None:  # argmax forwards turned into turns (decode.unstick_after)
+        metrics["unstuck_steps"] = unstuck
     estimated = getattr(agent, "estimated_trajectory_xz", None)
     if estimated is not None:
         # The agent's estimate lives in its start frame (start at the origin, yaw 0): place it in the world.
