@@ -28,8 +28,13 @@ the current step). ``--summary`` prints the curves as JSON (val Success / SPL wi
 and each recipe's SPL paired on the same episodes against plain PPO at equal steps and against the start:
 ``paired_spl``) and ``--plot`` draws them.
 
-    nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes > outputs/recipes.log 2>&1 &
-    .venv/bin/python experiments/policy_recipes.py --out outputs/recipes --summary --plot outputs/recipes/curves.png
+    nohup nice -n 19 .venv/bin/python experiments/policy_recipes.py --out outputs/recipes \
+        --record experiments/results/policy_recipes.json > outputs/recipes.log 2>&1 &
+    .venv/bin/python experiments/policy_recipes.py --out outputs/recipes \
+        --record experiments/results/policy_recipes.json --summary --plot outputs/recipes/curves.png
+
+``--record`` keeps every val evaluation's per-episode Success and SPL in one small JSON outside ``outputs/``
+(commit it): the curves and their paired intervals are recomputed from it when the run directories are gone.
 
 The winning recipe's long run is the same loop on one recipe with its own ``--out``, a longer
 ``--steps``, its own rate (``--lr``, ``--linear-lr-decay``) and ``--keep-best PATH``: snapshots are exported as
@@ -146,10 +151,12 @@ def train_grid(args: argparse.Namespace) -> int:
         run(mapless("policy", "export", args.init, str(evaluate_start)))
     evaluate(evaluate_start, args.val_episodes)
     marks = snapshot_marks(args)
+    keep_record(args, out, marks)
     for seed in args.seeds:
         for recipe in args.recipes:
             if recipe == "blind" and not stopping:  # the blind curve's step 0: the start with its depth zeroed
                 evaluate(blind_copy(evaluate_start, out / "start-blind.pt"), args.val_episodes)
+                keep_record(args, out, marks)
             run_dir = out / f"{recipe}-s{seed}"
             for mark in marks:
                 if stopping:
@@ -170,9 +177,15 @@ def train_grid(args: argparse.Namespace) -> int:
                 if stopping:
                     return 0
                 evaluate(snap, args.val_episodes)
+                keep_record(args, out, marks)
                 if args.keep_best:
                     keep_best(out, set(marks), Path(args.keep_best))
     return 0
+
+
+def keep_record(args: argparse.Namespace, out: Path, marks: list[int]) -> None:
+    if args.record:
+        write_record(Path(args.record), out, set(marks))
 
 
 def keep_best(out: Path, marks: set[int], path: Path) -> dict | None:
@@ -202,15 +215,20 @@ def keep_best(out: Path, marks: set[int], path: Path) -> dict | None:
 
 
 def _point(path: Path) -> dict:
-    eps = json.loads(path.read_text())["episodes"]
-    spl = mean_ci95([e["spl"] for e in eps], upper=1.0)
-    success = sum(e["success"] for e in eps)
+    return _point_of(_episodes(path))
+
+
+def _episodes(path: Path) -> dict[str, list]:
+    """``{episode id: [success, SPL]}`` of one ``mapless eval --json`` file."""
+    return {str(e["episode_id"]): [int(bool(e["success"])), float(e["spl"])]
+            for e in json.loads(path.read_text())["episodes"]}
+
+
+def _point_of(episodes: dict[str, list]) -> dict:
+    spl = mean_ci95([v[1] for v in episodes.values()], upper=1.0)
+    success = sum(v[0] for v in episodes.values())
     return {"episodes": spl["n"], "success": success / spl["n"], "success_ci": wilson_ci95(success, spl["n"]),
             "spl": spl["mean"], "spl_ci": (spl["ci95_low"], spl["ci95_high"])}
-
-
-def _episode_spl(path: Path) -> dict[str, float]:
-    return {str(e["episode_id"]): float(e["spl"]) for e in json.loads(path.read_text())["episodes"]}
 
 
 def snapshots(out: Path, marks: set[int]) -> dict[str, dict[int, Path]]:
@@ -244,15 +262,60 @@ def paired_spl(runs: dict[int, dict[str, float]], baseline: dict[int, dict[str, 
             "mean_over_seeds": got["mean_over_seeds"], "holds_every_seed": got["sign_every_seed"] != 0}
 
 
-def comparisons(out: Path, marks: set[int]) -> dict:
+def collect(out: Path, marks: set[int]) -> dict:
+    """Every val evaluation under ``out``, per episode (the record ``--record`` keeps):
+    ``{"start": {episode id: [success, SPL]} or None, "start_blind": ..., "runs": {run name: {update: {...}}}}``."""
+    def maybe(path: Path) -> dict | None:
+        return _episodes(path) if path.exists() else None
+
+    return {"start": maybe(out / "start.val.json"), "start_blind": maybe(out / "start-blind.val.json"),
+            "runs": {name: {u: _episodes(val) for u, val in sorted(by_update.items())}
+                     for name, by_update in snapshots(out, marks).items()}} if out.is_dir() else \
+        {"start": None, "start_blind": None, "runs": {}}
+
+
+def read_record(path: Path) -> dict:
+    """A record written by ``write_record`` (update keys back to ints); one error naming the file when it is not."""
+    try:
+        raw = json.loads(path.read_text())
+        runs = {name: {int(u): eps for u, eps in by_update.items()} for name, by_update in raw["runs"].items()}
+        return {"start": raw["start"], "start_blind": raw["start_blind"], "runs": runs}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise SystemExit(f"policy_recipes: {path}: not a recipe record ({type(err).__name__}: {err})") from None
+
+
+def merge(record: dict, live: dict) -> dict:
+    """``record`` with everything ``live`` holds on top (an evaluation under ``--out`` replaces the recorded one of
+    the same run and update; runs and updates only the record holds are kept: they outlive a lost ``outputs/``)."""
+    runs = {name: dict(by_update) for name, by_update in record["runs"].items()}
+    for name, by_update in live["runs"].items():
+        runs.setdefault(name, {}).update(by_update)
+    return {"start": live["start"] or record["start"], "start_blind": live["start_blind"] or record["start_blind"],
+            "runs": {name: dict(sorted(runs[name].items())) for name in sorted(runs)}}
+
+
+def write_record(path: Path, out: Path, marks: set[int]) -> dict:
+    """Merge what is under ``out`` into the record at ``path`` (created if absent) and write it back atomically: the
+    per-episode val results, small enough to commit, from which ``--summary`` and ``--plot`` are recomputed."""
+    record = merge(read_record(path) if path.exists() else {"start": None, "start_blind": None, "runs": {}},
+                   collect(out, marks))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(record, separators=(",", ":")) + "\n")
+    return record
+
+
+def comparisons(record: dict) -> dict:
     """Every recipe against plain PPO at each snapshot both reached (on the seeds both have) and against the start
     policy: ``{"<recipe> - ppo": {env steps: paired_spl}, "<recipe> - start": ...}``."""
+    def spl_of(episodes: dict[str, list]) -> dict[str, float]:
+        return {k: v[1] for k, v in episodes.items()}
+
     spl: dict[str, dict[int, dict[int, dict[str, float]]]] = {}  # recipe -> update -> seed -> {episode: SPL}
-    for name, by_update in snapshots(out, marks).items():
+    for name, by_update in record["runs"].items():
         recipe, seed = name.rsplit("-s", 1)
-        for update, val in by_update.items():
-            spl.setdefault(recipe, {}).setdefault(update, {})[int(seed)] = _episode_spl(val)
-    start = {-1: _episode_spl(out / "start.val.json")} if (out / "start.val.json").exists() else None
+        for update, episodes in by_update.items():
+            spl.setdefault(recipe, {}).setdefault(update, {})[int(seed)] = spl_of(episodes)
+    start = {-1: spl_of(record["start"])} if record["start"] else None
     result: dict = {}
     for recipe, by_update in sorted(spl.items()):
         for update, mine in sorted(by_update.items()):
@@ -267,17 +330,15 @@ def comparisons(out: Path, marks: set[int]) -> dict:
     return result
 
 
-def summary(args: argparse.Namespace) -> dict:
-    out = Path(args.out)
-    marks = set(snapshot_marks(args))
-    result: dict = {"start": _point(out / "start.val.json") if (out / "start.val.json").exists() else None,
-                    "start_blind": (_point(out / "start-blind.val.json")
-                                    if (out / "start-blind.val.json").exists() else None),
-                    "runs": {name: [{"update": u, "env_steps": u * STEPS_PER_UPDATE, **_point(val)}
-                                    for u, val in sorted(by_update.items())]
-                             for name, by_update in snapshots(out, marks).items()}}
-    result["paired_spl"] = comparisons(out, marks)
-    return result
+def summary(record: dict) -> dict:
+    def point(episodes: dict | None) -> dict | None:
+        return _point_of(episodes) if episodes else None
+
+    return {"start": point(record["start"]), "start_blind": point(record["start_blind"]),
+            "runs": {name: [{"update": u, "env_steps": u * STEPS_PER_UPDATE, **_point_of(eps)}
+                            for u, eps in sorted(by_update.items())]
+                     for name, by_update in record["runs"].items()},
+            "paired_spl": comparisons(record)}
 
 
 def plot(result: dict, path: str) -> None:
@@ -356,11 +417,18 @@ def main() -> int:
     parser.add_argument("--keep-best", default=None, metavar="PATH",
                         help="export snapshots as float16 and keep the one with the best val SPL (above the start's) "
                              "at PATH, with PATH.json naming it (the winner's long run)")
+    parser.add_argument("--record", default=None, metavar="PATH",
+                        help="a small JSON of every val evaluation, per episode, kept outside --out (e.g. "
+                             "experiments/results/policy_recipes.json, committed): training merges each new "
+                             "evaluation into it; --summary and --plot read it together with --out, so they survive "
+                             "a lost outputs/")
     parser.add_argument("--summary", action="store_true", help="print the curves as JSON instead of training")
     parser.add_argument("--plot", default=None, help="with --summary: write the curves PNG here")
     args = parser.parse_args()
     if args.summary:
-        result = summary(args)
+        out, marks = Path(args.out), set(snapshot_marks(args))
+        record = write_record(Path(args.record), out, marks) if args.record else collect(out, marks)
+        result = summary(record)
         print(json.dumps(result, indent=1))
         if args.plot:
             plot(result, args.plot)

@@ -62,13 +62,39 @@ def test_comparisons_pair_each_recipe_with_ppo_at_equal_steps_and_with_the_start
     _val(tmp_path / "teacher-s0" / "snap-u00130.val.json", {"a": 0.6, "b": 0.8})
     _val(tmp_path / "teacher-s1" / "snap-u00130.val.json", {"a": 0.0, "b": 0.0})  # no ppo-s1: not against ppo
     _val(tmp_path / "teacher-s0" / "snap-u00999.val.json", {"a": 0.0, "b": 0.0})  # another schedule: left out
-    got = recipes.comparisons(tmp_path, {130})
+    got = recipes.comparisons(recipes.collect(tmp_path, {130}))
     steps = 130 * recipes.STEPS_PER_UPDATE
     assert set(got) == {"ppo - start", "teacher - start", "teacher - ppo"}
     assert got["teacher - ppo"][steps]["seeds"] == [0]
     assert got["teacher - ppo"][steps]["mean_over_seeds"]["mean"] == pytest.approx(0.2)
     assert got["teacher - start"][steps]["seeds"] == [0, 1]
     assert got["teacher - start"][steps]["mean_over_seeds"]["mean"] == pytest.approx((0.2 - 0.5) / 2)
+
+
+def test_the_record_outlives_the_run_directories_and_new_evaluations_replace_recorded_ones(tmp_path):
+    recipes = _recipes()
+    out, record = tmp_path / "out", tmp_path / "results" / "record.json"
+    _val(out / "start.val.json", {"a": 0.5, "b": 0.5})
+    _val(out / "ppo-s0" / "snap-u00130.val.json", {"a": 0.4, "b": 0.6})
+    _val(out / "teacher-s0" / "snap-u00130.val.json", {"a": 0.6, "b": 0.8})
+    before = recipes.summary(recipes.collect(out, {130}))
+    recipes.write_record(record, out, {130})
+    for path in sorted(out.rglob("*"), reverse=True):  # outputs/ lost
+        path.unlink() if path.is_file() else path.rmdir()
+    after = recipes.summary(recipes.write_record(record, out, {130}))
+    assert json.dumps(after, sort_keys=True) == json.dumps(before, sort_keys=True)
+    assert after["runs"]["teacher-s0"][0]["spl"] == pytest.approx(0.7)
+    assert after["paired_spl"]["teacher - ppo"][130 * recipes.STEPS_PER_UPDATE]["mean_over_seeds"]["mean"] == \
+        pytest.approx(0.2)
+    _val(out / "ppo-s0" / "snap-u00130.val.json", {"a": 0.0, "b": 0.2})  # re-evaluated: replaces the recorded one
+    _val(out / "ppo-s1" / "snap-u00260.val.json", {"a": 1.0, "b": 1.0})  # a new run: added beside the recorded
+    merged = recipes.write_record(record, out, {130, 260})
+    assert merged["runs"]["ppo-s0"][130] == {"a": [0, 0.0], "b": [1, 0.2]}
+    assert set(merged["runs"]) == {"ppo-s0", "ppo-s1", "teacher-s0"} and merged["start"]["a"] == [1, 0.5]
+    assert recipes.read_record(record) == merged and not list(record.parent.glob(".mapless-tmp-*"))
+    record.write_text('{"start": null}')
+    with pytest.raises(SystemExit, match="record.json: not a recipe record"):
+        recipes.read_record(record)
 
 
 def test_keep_best_keeps_the_best_val_snapshot_above_the_start_atomically(tmp_path):
