@@ -167,7 +167,8 @@ def train_grid(args: argparse.Namespace) -> int:
                     if "--teacher" in extra:  # kickstarting: the teacher's weight anneals to 0 by 2/3 of the run
                         extra += ["--teacher-anneal-steps", str(args.steps * 2 // 3)]
                     code = run(mapless("policy", "train", *common(args), *extra, "--out", str(run_dir),
-                                       "--init", args.init, "--episodes-file", str(episodes_file), "--steps",
+                                       "--init", args.init, "--episodes-file", str(episodes_file),
+                                       "--generate-workers", str(EVAL_WORKERS), "--steps",
                                        str(args.steps), "--seed", str(seed), "--max-updates", str(mark)))
                     if code != 0 or stopping:
                         return code

@@ -421,7 +421,8 @@ def cmd_policy_train(args: argparse.Namespace) -> int:
         print(f"mapless policy train: generating {config.policy_train.train_episodes} train episodes (once: "
               f"{'saved to ' + str(path) + ' for the next run' if path else 'pass --episodes-file to keep them'})",
               file=sys.stderr)
-        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True)
+        episodes = generate_split_episodes("train", config.policy_train.train_episodes, config, progress=True,
+                                           workers=args.generate_workers)
         if path is not None:
             save_episodes(episodes, path)
     summary = train_policy(config, args.stage, episodes, args.out, init=args.init, resume=not args.restart,
@@ -750,6 +751,9 @@ COMMANDS = [
         arg("--allow-outside-scenes-dir", action="store_true",
             help="read mesh scene ids that are absolute or climb out of --scenes-dir with '..' (refused by default)"),
         arg("--max-updates", type=positive_int, default=None, help="stop (checkpointed) after this many updates"),
+        arg("--generate-workers", type=positive_int, default=1,
+            help="processes that prepare the houses when the training episodes are generated (the same episodes "
+                 "whatever the number; the cpu preset's 10,000 episodes prepare 1000 houses)"),
         *SCENE_CACHE,
         config_arg("--checkpoint-every", "policy_train.checkpoint_every", "updates between checkpoints",
                    type=positive_int),

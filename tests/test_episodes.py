@@ -169,6 +169,12 @@ def test_generation_is_deterministic_per_seed(val_episodes):
     assert [e.scene_id for e in other] == [e.scene_id for e in val_episodes]  # same houses, new episodes
 
 
+def test_houses_prepared_in_worker_processes_give_the_same_episodes(val_episodes):
+    assert generate_split_episodes("val", 14, TINY, seed=3, workers=2) == val_episodes  # 3 houses over 2 processes
+    with pytest.raises(MaplessError, match="workers must be >= 1"):
+        generate_split_episodes("val", 14, TINY, workers=0)
+
+
 def test_generate_scene_episodes_rejects_a_scene_without_a_large_island(tmp_path):
     # One closed 3 m room is one island; its radius is measured, and a limit just above it must reject the scene.
     scene = load_scene(str(write_rooms_glb(tmp_path / "room.glb", rooms=1)), TINY, floor_y=0.0)

@@ -136,32 +136,51 @@ def generate_scene_episodes(
 
 def generate_split_episodes(
     split: str, count: int, config: Config, family: str = "apartment", seed: int = 0, *, progress: bool = False,
-    scene_cache: str | Path | bool | None = True,
+    scene_cache: str | Path | bool | None = True, workers: int = 1,
 ) -> list[Episode]:
     """``count`` episodes over the procedural scenes of ``split``, ``episodes_per_scene`` per house in seed
-    order; deterministic in (split, count, config, family, seed). ``progress`` shows a bar of houses on stderr;
-    ``scene_cache`` (a folder, True: the default one, False: none; ``mapless.scenes.scene_cache``) keeps each
-    scene's preparation for the envs that later run the episodes. EpisodeError before any work if ``count`` is
-    below 1 or above what the split holds (its houses, ``HouseConfig.split_seeds``, times ``episodes_per_scene``)."""
+    order; deterministic in (split, count, config, family, seed), whatever ``workers``. ``progress`` shows a bar of
+    houses on stderr; ``scene_cache`` (a folder, True: the default one, False: none; ``mapless.scenes.scene_cache``)
+    keeps each scene's preparation for the envs that later run the episodes. ``workers`` > 1 prepares the houses in
+    that many spawned processes (each house's episodes come from its own random stream, so the result is the same
+    episode for episode; a calling script needs Python's ``if __name__ == "__main__":`` guard). EpisodeError before
+    any work if ``count`` is below 1 or above what the split holds (its houses, ``HouseConfig.split_seeds``, times
+    ``episodes_per_scene``), or ``workers`` is below 1."""
     if count < 1:
         raise EpisodeError(f"asked for {count} episodes; need at least 1")
+    if workers < 1:
+        raise EpisodeError(f"generate_split_episodes: workers must be >= 1, got {workers}")
     per = config.episodes.episodes_per_scene
     start, stop = config.houses.seed_range(split)
     if count > (stop - start) * per:
         raise EpisodeError(f"asked for {count} episodes of split {split!r}, which holds at most {(stop - start) * per} "
                            f"({stop - start} houses of {per} episodes each, preset {config.name!r})")
-    n_scenes = math.ceil(count / per)
+    scene_ids = split_scene_ids(split, math.ceil(count / per), config, family)
+    jobs = [(k, sid, min(per, count - k * per), split, config, seed, scene_cache) for k, sid in enumerate(scene_ids)]
+    bar = tqdm(total=len(jobs), desc=f"{split} episodes ({per} per house)", unit="house", file=sys.stderr,
+               disable=not progress)
     episodes: list[Episode] = []
-    scene_ids = split_scene_ids(split, n_scenes, config, family)
-    if progress:
-        scene_ids = tqdm(scene_ids, desc=f"{split} episodes ({per} per house)", unit="house", file=sys.stderr)
-    for k, sid in enumerate(scene_ids):
-        scene = load_scene(sid, config, scene_cache=scene_cache)
-        rng = np.random.default_rng([seed, k, 7])
-        n = min(per, count - len(episodes))
-        episodes += generate_scene_episodes(scene, n, config.episodes, config.navgrid.island_radius_min_m, rng,
-                                            id_prefix=f"{split}-{k}-")
+    with closing(bar):
+        if workers == 1 or len(jobs) == 1:
+            for job in jobs:
+                episodes += _house_episodes(job)
+                bar.update()
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+                for got in pool.imap(_house_episodes, jobs):  # in house order
+                    episodes += got
+                    bar.update()
     return episodes
+
+
+def _house_episodes(job: tuple) -> list[Episode]:
+    """One house's episodes of ``generate_split_episodes`` (house k draws from its own stream [seed, k, 7])."""
+    k, sid, n, split, config, seed, scene_cache = job
+    scene = load_scene(sid, config, scene_cache=scene_cache)
+    return generate_scene_episodes(scene, n, config.episodes, config.navgrid.island_radius_min_m,
+                                   np.random.default_rng([seed, k, 7]), id_prefix=f"{split}-{k}-")
 
 
 # --------------------------------------------------------------------------------------------------- files
