@@ -56,7 +56,7 @@ def stages(preset: str, out: Path) -> list[tuple[str, list[str]]]:
                             str(out / "vo_full.pt")]),
         ("vo-export", ["vo", "export", str(out / "vo_full.pt"), str(vo_ckpt), "--fp16"]),
         ("policy-bc", ["policy", "train", *p, "--stage", "bc", "--out", str(pol / "bc"), "--episodes-file",
-                       str(episodes), "--steps", str(s["bc"])]),
+                       str(episodes), "--steps", str(s["bc"]), "--generate-workers", str(max(1, s["workers"]))]),
         ("policy-dagger", ["policy", "train", *p, "--stage", "dagger", "--init", str(pol / "bc" / "last.pt"),
                            "--out", str(pol / "dagger"), "--episodes-file", str(episodes),
                            "--steps", str(s["dagger"])]),
