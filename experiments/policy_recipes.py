@@ -343,18 +343,23 @@ def summary(record: dict) -> dict:
 
 
 def plot(result: dict, path: str) -> None:
-    """Three panels: the sighted recipes' val SPL per seed; each recipe's SPL paired against plain PPO at equal
-    steps (mean over the seeds, 95 % band), with PPO's own against the start; the blind row, evaluated blind."""
+    """Two or three panels: the sighted recipes' val SPL per seed; each recipe's SPL paired against plain PPO at equal
+    steps (mean over the seeds, 95 % band), with PPO's own against the start; the blind row, evaluated blind (when a
+    blind run is there)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     colours = {"ppo": "tab:gray", "aux": "tab:blue", "teacher": "tab:orange", "both": "tab:green", "blind": "black",
                "teacher_light": "tab:red", "teacher_oracle": "tab:purple", "teacher_set": "tab:brown",
                "teacher_floor": "tab:pink"}
     start, start_blind = result["start"], result.get("start_blind")
-    fig, (curves, paired, blind) = plt.subplots(1, 3, figsize=(16, 4.6), gridspec_kw={"width_ratios": [4, 4, 3]})
+    if any(name.rsplit("-s", 1)[0] == "blind" for name in result["runs"]):
+        fig, (curves, paired, blind) = plt.subplots(1, 3, figsize=(16, 4.6), gridspec_kw={"width_ratios": [4, 4, 3]})
+    else:  # no blind run yet: no blind panel
+        (fig, (curves, paired)), blind = plt.subplots(1, 2, figsize=(12, 4.6)), None
     for name, points in result["runs"].items():
         recipe, seed = name.rsplit("-s", 1)
         first = start_blind if recipe == "blind" else start
@@ -372,7 +377,8 @@ def plot(result: dict, path: str) -> None:
         curves.errorbar([0], [start["spl"]], yerr=[[start["spl"] - start["spl_ci"][0]],
                                                     [start["spl_ci"][1] - start["spl"]]],
                         color="black", capsize=4, zorder=5, label="start (95 % interval)")
-        blind.axhline(start["spl"], color="tab:gray", linewidth=0.8, linestyle=":", label="start SPL, sighted")
+        if blind is not None:
+            blind.axhline(start["spl"], color="tab:gray", linewidth=0.8, linestyle=":", label="start SPL, sighted")
     paired.axhline(0.0, color="black", linewidth=0.8)
     for key, by_steps in sorted(result["paired_spl"].items()):
         recipe, against = key.split(" - ")
@@ -388,13 +394,15 @@ def plot(result: dict, path: str) -> None:
                     label=f"{key} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})")
         paired.fill_between(xs, [0.0] + [m["ci95_low"] for m in mean], [0.0] + [m["ci95_high"] for m in mean],
                             color=colour, alpha=0.12, linewidth=0)
-    blind.set_xlim(curves.get_xlim())
+    panels = [(curves, "sighted recipes", "val SPL"), (paired, "paired on the same episodes", "val SPL difference")]
+    if blind is not None:
+        blind.set_xlim(curves.get_xlim())
+        panels.append((blind, "blind (depth zeroed), evaluated blind", "val SPL / Success"))
     n = start["episodes"] if start else "?"
-    for ax, title, ylabel in ((curves, "sighted recipes", "val SPL"),
-                              (paired, "paired on the same episodes", "val SPL difference"),
-                              (blind, "blind (depth zeroed), evaluated blind", "val SPL / Success")):
+    for ax, title, ylabel in panels:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("PPO env steps from the shipped policy")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
