@@ -269,10 +269,15 @@ def collect(out: Path, marks: set[int]) -> dict:
     def maybe(path: Path) -> dict | None:
         return _episodes(path) if path.exists() else None
 
+    if not out.is_dir():
+        return empty_record()
     return {"start": maybe(out / "start.val.json"), "start_blind": maybe(out / "start-blind.val.json"),
             "runs": {name: {u: _episodes(val) for u, val in sorted(by_update.items())}
-                     for name, by_update in snapshots(out, marks).items()}} if out.is_dir() else \
-        {"start": None, "start_blind": None, "runs": {}}
+                     for name, by_update in snapshots(out, marks).items()}}
+
+
+def empty_record() -> dict:
+    return {"start": None, "start_blind": None, "runs": {}}
 
 
 def read_record(path: Path) -> dict:
@@ -298,8 +303,7 @@ def merge(record: dict, live: dict) -> dict:
 def write_record(path: Path, out: Path, marks: set[int]) -> dict:
     """Merge what is under ``out`` into the record at ``path`` (created if absent) and write it back atomically: the
     per-episode val results, small enough to commit, from which ``--summary`` and ``--plot`` are recomputed."""
-    record = merge(read_record(path) if path.exists() else {"start": None, "start_blind": None, "runs": {}},
-                   collect(out, marks))
+    record = merge(read_record(path) if path.exists() else empty_record(), collect(out, marks))
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(record, separators=(",", ":")) + "\n")
     return record

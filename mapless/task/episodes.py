@@ -18,12 +18,13 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import multiprocessing as mp
 import sys
 import unicodedata
 import warnings
 import zlib
 from collections.abc import Iterator
-from contextlib import closing
+from contextlib import closing, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -159,19 +160,12 @@ def generate_split_episodes(
     jobs = [(k, sid, min(per, count - k * per), split, config, seed, scene_cache) for k, sid in enumerate(scene_ids)]
     bar = tqdm(total=len(jobs), desc=f"{split} episodes ({per} per house)", unit="house", file=sys.stderr,
                disable=not progress)
+    parallel = workers > 1 and len(jobs) > 1
     episodes: list[Episode] = []
-    with closing(bar):
-        if workers == 1 or len(jobs) == 1:
-            for job in jobs:
-                episodes += _house_episodes(job)
-                bar.update()
-        else:
-            import multiprocessing as mp
-
-            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-                for got in pool.imap(_house_episodes, jobs):  # in house order
-                    episodes += got
-                    bar.update()
+    with closing(bar), (mp.get_context("spawn").Pool(min(workers, len(jobs))) if parallel else nullcontext()) as pool:
+        for got in (pool.imap if parallel else map)(_house_episodes, jobs):  # in house order
+            episodes += got
+            bar.update()
     return episodes
 
 
